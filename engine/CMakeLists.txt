@@ -1,0 +1,2 @@
+add_library(wam_engine STATIC reference_executor.cpp)
+target_link_libraries(wam_engine PUBLIC wam_graph)

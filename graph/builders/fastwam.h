@@ -1,0 +1,28 @@
+// Graph builder of the fastwam family (docs/fastwam.md): the per-call prologue (context embedding, video
+// prefix pass and its per-layer K/V, the action expert's cross-attention K/V), the denoiser step
+// u(x_t, t, r; c) of the action expert, and the risk-benefit scheduler.
+#pragma once
+
+#include "graph/builders/blocks.h"
+#include "graph/ir.h"
+#include "graph/model_config.h"
+
+namespace wam {
+
+struct FastWamOptions {
+  LoraMap lora;         // adapters on base projections (empty: none)
+  bool interval = true; // the student's interval branch; false builds the teacher (r ignored)
+};
+
+struct ModelGraphs {
+  Graph prologue{"prologue"};
+  Graph step{"step"};
+  Graph scheduler{"scheduler"};
+};
+
+ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options);
+
+// The scheduler's feature groups for fastwam, in token order (docs/fastwam.md), with their widths.
+std::vector<std::pair<std::string, int64_t>> fastwam_feature_groups(const ModelConfig& config);
+
+}  // namespace wam

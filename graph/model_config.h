@@ -1,0 +1,69 @@
+// The model description a graph builder needs, as parsed from an export's config.json by the importer
+// (importer/config.h). Field names follow config.json; docs/export-format.md documents each one.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace wam {
+
+struct ExpertConfig {
+  int64_t hidden_dim = 0;
+  int64_t ffn_dim = 0;
+  int64_t num_heads = 0;
+  int64_t head_dim = 0;
+  int64_t num_layers = 0;
+  int64_t text_dim = 0;
+  int64_t freq_dim = 0;
+  double eps = 1e-6;
+  int64_t attn_dim() const { return num_heads * head_dim; }
+};
+
+struct VideoConfig : ExpertConfig {
+  int64_t in_dim = 0;
+  int64_t out_dim = 0;
+  std::array<int64_t, 3> patch_size{1, 2, 2};
+};
+
+struct ActionConfig : ExpertConfig {
+  int64_t action_dim = 0;
+  int64_t horizon = 0;
+};
+
+struct SchedulerConfig {
+  int64_t width = 0;
+  int64_t layers = 0;
+  int64_t heads = 0;
+  int64_t ffn = 0;
+  std::vector<std::string> modalities;
+};
+
+struct Thresholds {
+  double easy = 0;
+  double hard = 0;
+};
+
+struct ModelConfig {
+  std::string family;
+  VideoConfig video;
+  ActionConfig action;
+  int64_t text_len = 0;       // context.text_len
+  int64_t proprio_dim = 0;    // context.proprio_dim
+  int64_t latent_h = 0;       // observation.latent_h
+  int64_t latent_w = 0;       // observation.latent_w
+  double shift = 1.0;         // schedule.shift
+  std::vector<int> budgets;   // candidate budgets K, ascending
+  double interval_gate = 0;   // interval.gate
+  SchedulerConfig scheduler;
+  std::map<std::string, Thresholds> thresholds;  // per modality
+
+  int64_t video_tokens() const {
+    return (latent_h / video.patch_size[1]) * (latent_w / video.patch_size[2]);
+  }
+  int64_t context_tokens() const { return text_len + 1; }  // text + the proprio token
+};
+
+}  // namespace wam

@@ -1,0 +1,220 @@
+#include "importer/config.h"
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <sstream>
+
+#include "base/error.h"
+
+namespace wam {
+namespace {
+
+using nlohmann::json;
+
+constexpr int kFormatVersion = 1;
+
+// Reads typed fields of one JSON object, naming `path.field` in every error.
+class Fields {
+ public:
+  Fields(const json& object, std::string path) : j_(object), path_(std::move(path)) {
+    if (!j_.is_object()) fail(where(""), "expected an object, got ", shown(j_));
+  }
+
+  Fields object(const std::string& key) const { return Fields(get(key), field(key)); }
+
+  int64_t positive_int(const std::string& key) const {
+    const json& v = get(key);
+    if (!v.is_number_integer() || v.get<int64_t>() <= 0) fail(where(key), "expected a positive integer, got ", shown(v));
+    return v.get<int64_t>();
+  }
+
+  int64_t positive_even_int(const std::string& key) const {
+    const int64_t v = positive_int(key);
+    if (v % 2) fail(where(key), "expected a positive even integer, got ", v);
+    return v;
+  }
+
+  double number(const std::string& key, double low, double high, bool open_low = false) const {
+    const json& v = get(key);
+    if (!v.is_number()) fail(where(key), "expected a number, got ", shown(v));
+    const double x = v.get<double>();
+    if (!std::isfinite(x) || x < low || x > high || (open_low && x == low))
+      fail(where(key), "expected a number in ", open_low ? "(" : "[", low, ", ", high, "], got ", shown(v));
+    return x;
+  }
+
+  std::string string(const std::string& key) const {
+    const json& v = get(key);
+    if (!v.is_string()) fail(where(key), "expected a string, got ", shown(v));
+    return v.get<std::string>();
+  }
+
+  const json& get(const std::string& key) const {
+    if (!j_.contains(key)) fail(where(key), "missing");
+    return j_.at(key);
+  }
+  bool has(const std::string& key) const { return j_.contains(key); }
+  std::string field(const std::string& key) const { return path_.empty() ? key : path_ + "." + key; }
+  std::string where(const std::string& key) const { return (key.empty() ? path_ : field(key)) + ": "; }
+  const json& raw() const { return j_; }
+
+  static std::string shown(const json& v) {
+    std::string text = v.dump();
+    return text.size() > 60 ? text.substr(0, 57) + "..." : text;
+  }
+
+ private:
+  const json& j_;
+  std::string path_;
+};
+
+void read_expert(const Fields& f, ExpertConfig& e) {
+  e.hidden_dim = f.positive_int("hidden_dim");
+  e.ffn_dim = f.positive_int("ffn_dim");
+  e.num_heads = f.positive_int("num_heads");
+  e.head_dim = f.positive_even_int("head_dim");
+  e.num_layers = f.positive_int("num_layers");
+  e.text_dim = f.positive_int("text_dim");
+  e.freq_dim = f.positive_even_int("freq_dim");
+  e.eps = f.number("eps", 0.0, 1.0, true);
+}
+
+ModelConfig parse(const json& root) {
+  const Fields top(root, "");
+  ModelConfig c;
+  if (top.string("format") != "anystep-wam-export") fail("format: expected \"anystep-wam-export\", got ", Fields::shown(top.get("format")));
+  if (top.positive_int("format_version") != kFormatVersion)
+    fail("format_version: this engine reads version ", kFormatVersion, ", got ", Fields::shown(top.get("format_version")));
+  c.family = top.string("family");
+  if (c.family != "fastwam") fail("family: expected \"fastwam\" (the only family built so far), got \"", c.family, "\"");
+
+  const Fields video = top.object("video");
+  read_expert(video, c.video);
+  c.video.in_dim = video.positive_int("in_dim");
+  c.video.out_dim = video.positive_int("out_dim");
+  const json& patch = video.get("patch_size");
+  if (!patch.is_array() || patch.size() != 3) fail("video.patch_size: expected 3 positive integers, got ", Fields::shown(patch));
+  for (size_t i = 0; i < 3; ++i) {
+    if (!patch[i].is_number_integer() || patch[i].get<int64_t>() <= 0)
+      fail("video.patch_size: expected 3 positive integers, got ", Fields::shown(patch));
+    c.video.patch_size[i] = patch[i].get<int64_t>();
+  }
+  if (c.video.patch_size[0] != 1) fail("video.patch_size: the first-frame prefix needs a temporal patch of 1, got ", c.video.patch_size[0]);
+
+  const Fields action = top.object("action");
+  read_expert(action, c.action);
+  c.action.action_dim = action.positive_int("action_dim");
+  c.action.horizon = action.positive_int("horizon");
+
+  // Joint attention concatenates both experts' q/k/v per layer: heads, head size and depth must agree.
+  for (const char* key : {"num_heads", "head_dim", "num_layers", "text_dim"}) {
+    if (video.get(key) != action.get(key))
+      fail("action.", key, ": must equal video.", key, " (", Fields::shown(video.get(key)), ") for joint attention, got ",
+           Fields::shown(action.get(key)));
+  }
+  if (c.video.head_dim < 6) fail("video.head_dim: 3D RoPE needs at least 6, got ", c.video.head_dim);
+
+  const Fields context = top.object("context");
+  c.text_len = context.positive_int("text_len");
+  c.proprio_dim = context.positive_int("proprio_dim");
+  const Fields obs = top.object("observation");
+  c.latent_h = obs.positive_int("latent_h");
+  c.latent_w = obs.positive_int("latent_w");
+  if (c.latent_h % c.video.patch_size[1]) fail("observation.latent_h: ", c.latent_h, " is not divisible by the patch height ", c.video.patch_size[1]);
+  if (c.latent_w % c.video.patch_size[2]) fail("observation.latent_w: ", c.latent_w, " is not divisible by the patch width ", c.video.patch_size[2]);
+  c.shift = top.object("schedule").number("shift", 0.0, 1000.0, true);
+
+  if (top.has("budgets")) {
+    const json& budgets = top.get("budgets");
+    if (!budgets.is_array() || budgets.empty()) fail("budgets: expected a non-empty array of integers in 1..64, got ", Fields::shown(budgets));
+    for (const json& k : budgets) {
+      if (!k.is_number_integer() || k.get<int64_t>() < 1 || k.get<int64_t>() > 64)
+        fail("budgets: expected integers in 1..64, got ", Fields::shown(k));
+      if (!c.budgets.empty() && k.get<int>() <= c.budgets.back())
+        fail("budgets: expected distinct budgets in ascending order, got ", Fields::shown(budgets));
+      c.budgets.push_back(k.get<int>());
+    }
+  } else {
+    for (int k = 1; k <= 10; ++k) c.budgets.push_back(k);
+  }
+  c.interval_gate = top.object("interval").number("gate", 0.0, 1.0);
+
+  const Fields s = top.object("scheduler");
+  c.scheduler.width = s.positive_int("width");
+  c.scheduler.layers = s.positive_int("layers");
+  c.scheduler.heads = s.positive_int("heads");
+  c.scheduler.ffn = s.positive_int("ffn");
+  if (c.scheduler.width % c.scheduler.heads)
+    fail("scheduler.heads: ", c.scheduler.heads, " does not divide scheduler.width ", c.scheduler.width);
+  const json& modalities = s.get("modalities");
+  if (!modalities.is_array() || modalities.empty()) fail("scheduler.modalities: expected a non-empty array of strings, got ", Fields::shown(modalities));
+  std::set<std::string> seen;
+  for (const json& m : modalities) {
+    if (!m.is_string()) fail("scheduler.modalities: expected strings, got ", Fields::shown(m));
+    if (!seen.insert(m.get<std::string>()).second) fail("scheduler.modalities: \"", m.get<std::string>(), "\" listed twice");
+    c.scheduler.modalities.push_back(m.get<std::string>());
+  }
+
+  const Fields thresholds = top.object("thresholds");
+  for (const std::string& m : c.scheduler.modalities) {
+    const Fields t = thresholds.object(m);
+    c.thresholds[m] = {t.number("easy", 0.0, 1.0), t.number("hard", 0.0, 1.0)};
+  }
+  for (const auto& [key, value] : thresholds.raw().items())
+    if (!seen.count(key)) fail("thresholds.", key, ": not a modality in scheduler.modalities");
+  return c;
+}
+
+}  // namespace
+
+ModelConfig parse_config(const std::string& json_text, const std::string& file_label) {
+  json root;
+  try {
+    root = json::parse(json_text);
+  } catch (const json::parse_error& e) {
+    fail(file_label, ": not valid JSON: ", e.what());
+  }
+  return with_context(file_label, [&] { return parse(root); });
+}
+
+ModelConfig read_config(const std::filesystem::path& path) {
+  std::ifstream file(path, std::ios::binary);
+  if (!file) fail(path.string(), ": cannot open");
+  std::stringstream text;
+  text << file.rdbuf();
+  return parse_config(text.str(), path.string());
+}
+
+std::string config_to_json(const ModelConfig& c) {
+  auto expert = [](const ExpertConfig& e) {
+    return json{{"hidden_dim", e.hidden_dim}, {"ffn_dim", e.ffn_dim}, {"num_heads", e.num_heads}, {"head_dim", e.head_dim},
+                {"num_layers", e.num_layers}, {"text_dim", e.text_dim}, {"freq_dim", e.freq_dim}, {"eps", e.eps}};
+  };
+  json video = expert(c.video);
+  video["in_dim"] = c.video.in_dim;
+  video["out_dim"] = c.video.out_dim;
+  video["patch_size"] = c.video.patch_size;
+  json action = expert(c.action);
+  action["action_dim"] = c.action.action_dim;
+  action["horizon"] = c.action.horizon;
+  json thresholds = json::object();
+  for (const auto& [m, t] : c.thresholds) thresholds[m] = {{"easy", t.easy}, {"hard", t.hard}};
+  json root = {{"format", "anystep-wam-export"},
+               {"format_version", kFormatVersion},
+               {"family", c.family},
+               {"video", video},
+               {"action", action},
+               {"context", {{"text_len", c.text_len}, {"proprio_dim", c.proprio_dim}}},
+               {"observation", {{"latent_h", c.latent_h}, {"latent_w", c.latent_w}}},
+               {"schedule", {{"shift", c.shift}}},
+               {"budgets", c.budgets},
+               {"interval", {{"gate", c.interval_gate}}},
+               {"scheduler", {{"width", c.scheduler.width}, {"layers", c.scheduler.layers}, {"heads", c.scheduler.heads},
+                              {"ffn", c.scheduler.ffn}, {"modalities", c.scheduler.modalities}}},
+               {"thresholds", thresholds}};
+  return root.dump(2) + "\n";
+}
+
+}  // namespace wam

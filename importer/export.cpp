@@ -1,0 +1,209 @@
+#include "importer/export.h"
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "base/error.h"
+#include "importer/config.h"
+#include "importer/name_map.h"
+
+namespace wam {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+std::string read_text(const fs::path& path) {
+  std::ifstream file(path, std::ios::binary);
+  if (!file) fail(path.string(), ": cannot open");
+  std::stringstream text;
+  text << file.rdbuf();
+  return text.str();
+}
+
+void require_file(const fs::path& path, const char* what) {
+  if (!fs::is_regular_file(path)) fail(path.string(), ": missing (", what, "; see docs/export-format.md)");
+}
+
+std::map<std::string, Shape> weights_of(std::initializer_list<const Graph*> graphs) {
+  std::map<std::string, Shape> out;
+  for (const Graph* g : graphs)
+    for (ValueId id : g->weights()) out[g->value(id).name] = g->value(id).shape;
+  return out;
+}
+
+void check_float(const Tensor& t, const std::string& name, const std::string& file) {
+  if (t.dtype() != DType::F32 && t.dtype() != DType::BF16 && t.dtype() != DType::F16)
+    fail(file, ": tensor '", name, "' has dtype ", dtype_name(t.dtype()), "; weights must be F32, BF16 or F16");
+}
+
+std::vector<double> number_array(const json& j, const std::string& field, size_t size, bool non_negative) {
+  if (!j.is_array()) fail(field, ": expected an array of ", size, " numbers");
+  if (j.size() != size) fail(field, ": expected ", size, " numbers, got ", j.size());
+  std::vector<double> out;
+  for (size_t i = 0; i < j.size(); ++i) {
+    if (!j[i].is_number()) fail(field, "[", i, "]: expected a number, got ", j[i].dump());
+    const double v = j[i].get<double>();
+    if (!std::isfinite(v) || (non_negative && v < 0)) fail(field, "[", i, "]: expected a finite", non_negative ? " non-negative" : "", " number, got ", v);
+    out.push_back(v);
+  }
+  return out;
+}
+
+}  // namespace
+
+NormStats parse_stats(const std::string& text, const std::string& label, int64_t state_dim, int64_t action_dim) {
+  json root;
+  try {
+    root = json::parse(text);
+  } catch (const json::parse_error& e) {
+    fail(label, ": not valid JSON: ", e.what());
+  }
+  return with_context(label, [&] {
+    NormStats s;
+    auto group = [&](const char* key, int64_t size, std::vector<double>& mean, std::vector<double>& std) {
+      if (!root.is_object() || !root.contains(key) || !root[key].is_object()) fail(key, ": expected an object {\"mean\": [...], \"std\": [...]}");
+      const json& g = root[key];
+      if (!g.contains("mean")) fail(key, ".mean: missing");
+      if (!g.contains("std")) fail(key, ".std: missing");
+      mean = number_array(g["mean"], std::string(key) + ".mean", size_t(size), false);
+      std = number_array(g["std"], std::string(key) + ".std", size_t(size), true);
+    };
+    group("state", state_dim, s.state_mean, s.state_std);
+    group("action", action_dim, s.action_mean, s.action_std);
+    return s;
+  });
+}
+
+void check_tensor_set(const std::map<std::string, Shape>& required, const std::map<std::string, ProvidedTensor>& provided,
+                      const std::string& what) {
+  std::vector<std::string> missing, misshapen, unused;
+  for (const auto& [name, shape] : required) {
+    auto it = provided.find(name);
+    if (it == provided.end()) missing.push_back(name + " " + shape_str(shape));
+    else if (it->second.shape != shape)
+      misshapen.push_back(name + " in " + it->second.file + ": " + shape_str(it->second.shape) + ", expected " + shape_str(shape));
+  }
+  for (const auto& [name, p] : provided)
+    if (!required.count(name)) unused.push_back(name + " " + shape_str(p.shape) + " in " + p.file);
+  if (missing.empty() && misshapen.empty() && unused.empty()) return;
+  std::string message = what + ": the tensors do not match the model";
+  auto list = [&](const char* label, const std::vector<std::string>& names) {
+    if (names.empty()) return;
+    message += cat("\n  ", label, " (", names.size(), "):");
+    for (size_t i = 0; i < names.size() && i < 20; ++i) message += "\n    " + names[i];
+    if (names.size() > 20) message += cat("\n    ... and ", names.size() - 20, " more");
+  };
+  list("missing", missing);
+  list("misshapen", misshapen);
+  list("unused", unused);
+  throw Error(message);
+}
+
+ModelGraphs Export::student_graphs() const { return build_fastwam(config, FastWamOptions{lora, true}); }
+ModelGraphs Export::teacher_graphs() const { return build_fastwam(config, FastWamOptions{{}, false}); }
+
+Export load_export(const fs::path& dir) {
+  if (!fs::is_directory(dir)) fail(dir.string(), ": not a directory");
+  Export ex;
+  ex.dir = dir;
+  require_file(dir / "config.json", "the model config");
+  ex.config = read_config(dir / "config.json");
+  const ModelConfig& c = ex.config;
+
+  // Base weights: one file or HF shards, names mapped to canonical.
+  WeightStore store = fs::exists(dir / "model.safetensors.index.json")
+                          ? WeightStore::open_index(dir / "model.safetensors.index.json")
+                          : (require_file(dir / "model.safetensors", "the base weights"), WeightStore::open_file(dir / "model.safetensors"));
+  for (const auto& f : store.files()) ex.weight_files.push_back(f.path());
+  std::map<std::string, ProvidedTensor> provided;
+  std::map<std::string, std::string> source_name;
+  int renamed = 0;
+  for (const std::string& name : store.names()) {
+    const std::string canonical = fastwam_canonical_name(name);
+    const std::string file = store.file_of(name).string();
+    if (auto it = source_name.find(canonical); it != source_name.end())
+      fail(file, ": tensors '", it->second, "' and '", name, "' are the same parameter (", canonical, ") under two names");
+    source_name[canonical] = name;
+    renamed += canonical != name;
+    Tensor t = store.tensor(name);
+    check_float(t, name, file);
+    provided[canonical] = {t.shape(), file};
+    ex.weights[canonical] = t;
+  }
+  ex.weight_naming = renamed == 0 ? "fastwam" : "diffusers";
+
+  // What the base graphs need; what the base files lack must come from the adapter's modules_to_save.
+  const ModelGraphs base = build_fastwam(c, FastWamOptions{{}, true});
+  const auto required = weights_of({&base.prologue, &base.step});
+  AdapterTargets targets;
+  for (const Graph* g : {&base.prologue, &base.step})
+    for (const Node& n : g->nodes()) {
+      if (n.op != Op::Linear) continue;
+      const Value& w = g->value(n.inputs[1]);
+      const std::string suffix = ".weight";
+      if (w.role == Role::Weight && w.shape.size() == 2 && w.name.size() > suffix.size() &&
+          w.name.compare(w.name.size() - suffix.size(), suffix.size(), suffix) == 0)
+        targets.projections[w.name.substr(0, w.name.size() - suffix.size())] = w.shape;
+    }
+  for (const auto& [name, shape] : required)
+    if (!provided.count(name)) targets.saved[name] = shape;
+
+  require_file(dir / "adapter" / "adapter_model.safetensors", "the LoRA adapter");
+  ex.adapter = read_adapter(dir / "adapter", targets, &fastwam_canonical_name);
+  const std::string adapter_file = (dir / "adapter" / "adapter_model.safetensors").string();
+  for (const auto& [name, t] : ex.adapter.saved) {
+    check_float(t, name, adapter_file);
+    provided[name] = {t.shape(), adapter_file};
+    ex.weights[name] = t;
+  }
+  check_tensor_set(required, provided, dir.string());
+
+  // Every projection target_modules selects must carry an adapter: a file that lacks some is incomplete.
+  std::vector<std::string> unadapted;
+  for (const auto& [projection, shape] : targets.projections) {
+    if (!adapter_targets_module(ex.adapter.config, projection)) continue;
+    ++ex.lora_expected;
+    const bool found = std::any_of(ex.adapter.lora.begin(), ex.adapter.lora.end(),
+                                   [&](const LoraAdapter& a) { return a.projection == projection; });
+    if (!found) unadapted.push_back(projection);
+  }
+  if (!unadapted.empty() && !ex.adapter.config.target_modules.empty()) {
+    std::string list;
+    for (size_t i = 0; i < unadapted.size() && i < 20; ++i) list += "\n    " + unadapted[i];
+    if (unadapted.size() > 20) list += cat("\n    ... and ", unadapted.size() - 20, " more");
+    fail(adapter_file, ": target_modules selects ", ex.lora_expected, " projections but ", unadapted.size(),
+         " have no adapter:", list);
+  }
+  if (ex.adapter.config.target_modules.empty()) ex.lora_expected = static_cast<int64_t>(ex.adapter.lora.size());
+
+  for (const LoraAdapter& a : ex.adapter.lora) {
+    check_float(a.down, a.projection + " (lora down)", adapter_file);
+    check_float(a.up, a.projection + " (lora up)", adapter_file);
+    ex.lora[a.projection] = LoraSpec{a.rank(), a.scale, a.bias_delta.defined()};
+    ex.weights[lora_down_name(a.projection)] = a.down;
+    ex.weights[lora_up_name(a.projection)] = a.up;
+    if (a.bias_delta.defined()) ex.weights[lora_bias_name(a.projection)] = a.bias_delta;
+  }
+
+  // Scheduler.
+  require_file(dir / "scheduler.safetensors", "the risk-benefit scheduler");
+  const SafetensorsFile sched = SafetensorsFile::open(dir / "scheduler.safetensors");
+  std::map<std::string, ProvidedTensor> sched_provided;
+  for (const auto& e : sched.entries()) {
+    Tensor t = sched.tensor(e.name);
+    check_float(t, e.name, sched.path().string());
+    sched_provided[e.name] = {e.shape, sched.path().string()};
+    ex.scheduler_weights[e.name] = t;
+  }
+  check_tensor_set(weights_of({&base.scheduler}), sched_provided, sched.path().string());
+
+  require_file(dir / "stats.json", "the normalization statistics");
+  ex.stats = parse_stats(read_text(dir / "stats.json"), (dir / "stats.json").string(), c.proprio_dim, c.action.action_dim);
+  return ex;
+}
+
+}  // namespace wam

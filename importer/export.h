@@ -1,0 +1,53 @@
+// An export directory (docs/export-format.md), imported and validated as a whole: config, base weights
+// (single file or HF shards, FastWAM or diffusers names), LoRA adapter, scheduler and normalization stats.
+// Every tensor a graph needs must be present with exactly the right shape and every tensor in the files must
+// be used; otherwise the import fails listing what is missing, misshapen or unused.
+#pragma once
+
+#include <filesystem>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "graph/builders/fastwam.h"
+#include "graph/model_config.h"
+#include "importer/lora.h"
+#include "importer/safetensors.h"
+
+namespace wam {
+
+struct NormStats {
+  std::vector<double> state_mean, state_std, action_mean, action_std;
+};
+
+struct Export {
+  std::filesystem::path dir;
+  ModelConfig config;
+  NormStats stats;
+  Adapter adapter;
+  LoraMap lora;               // what the graph builder needs to place the side paths
+  int64_t lora_expected = 0;  // base projections adapter_config's target_modules selects (all must be adapted)
+  TensorMap weights;          // every weight of the denoiser graphs, by canonical / engine name (borrowed views)
+  TensorMap scheduler_weights;
+  std::vector<std::filesystem::path> weight_files;  // base files, for reporting
+  std::string weight_naming;  // "fastwam", or "diffusers" if any name needed mapping
+
+  // Graphs: the student (adapters + interval branch) and the teacher (neither).
+  ModelGraphs student_graphs() const;
+  ModelGraphs teacher_graphs() const;
+};
+
+Export load_export(const std::filesystem::path& dir);
+
+NormStats parse_stats(const std::string& json_text, const std::string& label, int64_t state_dim, int64_t action_dim);
+
+// Compares what a set of graphs needs with what files provide. Throws one error listing (up to 20 of each)
+// the missing, misshapen and unused tensors, with the file each one came from.
+struct ProvidedTensor {
+  Shape shape;
+  std::string file;
+};
+void check_tensor_set(const std::map<std::string, Shape>& required, const std::map<std::string, ProvidedTensor>& provided,
+                      const std::string& what);
+
+}  // namespace wam

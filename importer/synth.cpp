@@ -1,0 +1,245 @@
+#include "importer/synth.h"
+
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <regex>
+#include <set>
+
+#include "base/error.h"
+#include "base/random.h"
+#include "graph/builders/fastwam.h"
+#include "importer/config.h"
+#include "importer/safetensors.h"
+
+namespace wam {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+// How a tensor is initialized, from its name and shape (docs/synth.md). Values are offset + spread * u.
+struct Init {
+  float offset = 0, spread = 0;
+};
+
+Init init_for(const std::string& name, const Shape& shape, const ModelConfig& c, int64_t rank) {
+  const float sqrt3 = std::sqrt(3.0f);
+  auto with_std = [&](double std) { return Init{0.0f, float(std * sqrt3)}; };
+  if (ends_with(name, ".bias") || ends_with(name, "_bias")) return with_std(0.02);
+  if (ends_with(name, "norm_q.weight") || ends_with(name, "norm_k.weight") || name.find("norm") != std::string::npos)
+    return Init{1.0f, 0.1f};
+  if (ends_with(name, "modulation")) return with_std(1.0 / std::sqrt(double(shape.back())));
+  if (ends_with(name, "lora_B.weight")) return with_std(0.2 / std::sqrt(double(rank)));
+  if (ends_with(name, "group_embedding") || ends_with(name, "risk_query") || ends_with(name, "budget_queries")) return with_std(1.0);
+  const double fan_in = double(numel(shape) / shape[0]);
+  double std = 1.0 / std::sqrt(fan_in);
+  // Residual branches are damped by depth so the residual stream stays of order 1 through every layer.
+  if (name.rfind("mixtures.", 0) == 0 && (ends_with(name, "attn.o.weight") || ends_with(name, "ffn.2.weight")))
+    std /= std::sqrt(2.0 * double(c.action.num_layers));
+  return with_std(std);
+}
+
+struct Spec {
+  std::string name;  // name written to the file
+  std::string key;   // canonical name: the generator key, so a tensor's values do not depend on its file
+  Shape shape;
+};
+
+void fill_tensor(const Spec& spec, DType dtype, uint64_t seed, const ModelConfig& c, int64_t rank, std::vector<std::byte>& out) {
+  const Init init = init_for(spec.key, spec.shape, c, rank);
+  const uint64_t key = stream_key(seed, spec.key);
+  const int64_t count = numel(spec.shape);
+  for (int64_t i = 0; i < count; ++i) {
+    const float v = init.offset + init.spread * uniform_at(key, uint64_t(i));
+    if (dtype == DType::BF16) {
+      const uint16_t b = f32_to_bf16(v);
+      std::memcpy(out.data() + 2 * i, &b, 2);
+    } else {
+      std::memcpy(out.data() + 4 * i, &v, 4);
+    }
+  }
+}
+
+void write_specs(const fs::path& path, const std::vector<Spec>& specs, DType dtype, const SynthOptions& o,
+                 const ModelConfig& c, int64_t rank, const std::function<void(const std::string&)>& progress) {
+  std::vector<TensorSpec> header;
+  uint64_t total = 0;
+  for (const Spec& s : specs) {
+    header.push_back({s.name, dtype, s.shape});
+    total += uint64_t(numel(s.shape)) * dtype_size(dtype);
+  }
+  uint64_t done = 0;
+  int reported = 0;
+  write_safetensors_streamed(path, header, {{"format", "pt"}}, [&](size_t i, std::vector<std::byte>& bytes) {
+    fill_tensor(specs[i], dtype, o.seed, c, rank, bytes);
+    done += bytes.size();
+    const int percent = total ? int(100 * done / total) : 100;
+    if (progress && total > (64u << 20) && percent / 10 > reported / 10) {
+      reported = percent;
+      progress(cat("  ", path.filename().string(), ": ", percent, "% of ", total >> 20, " MiB"));
+    }
+  });
+}
+
+void write_text(const fs::path& path, const std::string& text) {
+  std::ofstream file(path, std::ios::binary);
+  file << text;
+  if (!file) fail(path.string(), ": cannot write");
+}
+
+std::vector<double> random_vector(uint64_t seed, const std::string& name, size_t size, double offset, double spread) {
+  const uint64_t key = stream_key(seed, name);
+  std::vector<double> v(size);
+  for (size_t i = 0; i < size; ++i) v[i] = offset + spread * double(uniform_at(key, i));
+  return v;
+}
+
+}  // namespace
+
+std::vector<std::string> synth_presets() { return {"tiny", "small", "base", "full"}; }
+
+std::string synth_lora_targets() {
+  // PEFT's regex form (matched against the whole module path): the action expert's attention, FFN and
+  // time-conditioning projections. A suffix list would also select the video expert's.
+  return R"(mixtures\.action\.(blocks\.\d+\.((self_attn|cross_attn)\.(q|k|v|o)|ffn\.(0|2))|time_embedding\.(0|2)|time_projection\.1))";
+}
+
+ModelConfig preset_config(const std::string& preset) {
+  ModelConfig c;
+  c.family = "fastwam";
+  auto expert = [](ExpertConfig& e, int64_t hidden, int64_t ffn, int64_t heads, int64_t head_dim, int64_t layers,
+                   int64_t text_dim, int64_t freq_dim) {
+    e.hidden_dim = hidden, e.ffn_dim = ffn, e.num_heads = heads, e.head_dim = head_dim, e.num_layers = layers;
+    e.text_dim = text_dim, e.freq_dim = freq_dim, e.eps = 1e-6;
+  };
+  c.action.action_dim = 14;
+  c.proprio_dim = 14;
+  c.shift = 5.0;
+  c.interval_gate = 0.5;
+  for (int k = 1; k <= 10; ++k) c.budgets.push_back(k);
+  c.scheduler.modalities = {"action"};
+  c.thresholds["action"] = {0.55, 0.75};
+  if (preset == "tiny") {
+    expert(c.video, 48, 96, 2, 12, 2, 32, 16);
+    expert(c.action, 32, 64, 2, 12, 2, 32, 16);
+    c.action.horizon = 8, c.text_len = 8, c.video.in_dim = 8, c.latent_h = 4, c.latent_w = 6;
+    c.scheduler = {16, 4, 2, 32, {"action"}};
+  } else if (preset == "small") {
+    expert(c.video, 128, 512, 4, 32, 4, 256, 64);
+    expert(c.action, 128, 512, 4, 32, 4, 256, 64);
+    c.action.horizon = 32, c.text_len = 32, c.video.in_dim = 16, c.latent_h = 8, c.latent_w = 10;
+    c.scheduler = {64, 4, 4, 256, {"action"}};
+  } else if (preset == "base" || preset == "full") {
+    // The real ActionDiT; the video expert at hidden 1024 (base) or FastWAM's real 3072 / 14336 (full).
+    if (preset == "base") expert(c.video, 1024, 4096, 24, 128, 30, 4096, 256);
+    else expert(c.video, 3072, 14336, 24, 128, 30, 4096, 256);
+    expert(c.action, 1024, 4096, 24, 128, 30, 4096, 256);
+    c.action.horizon = 32, c.text_len = 128, c.video.in_dim = 48, c.latent_h = 24, c.latent_w = 20;
+    c.scheduler = {256, 4, 8, 1024, {"action"}};
+  } else {
+    fail("unknown preset '", preset, "' (expected tiny, small, base or full)");
+  }
+  c.video.out_dim = c.video.in_dim;
+  return c;
+}
+
+void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::function<void(const std::string&)>& progress) {
+  if (o.family != "fastwam") fail("--family: only 'fastwam' is built so far, got '", o.family, "'");
+  if (o.dtype != DType::F32 && o.dtype != DType::BF16) fail("--dtype: expected f32 or bf16");
+  if (o.shards < 1 || o.shards > 99) fail("--shards: expected 1..99, got ", o.shards);
+  if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
+    fail(dir.string(), ": exists and is not an empty directory; refusing to overwrite it");
+  ModelConfig c = preset_config(o.preset);
+  const int64_t rank = o.lora_rank > 0 ? o.lora_rank : (o.preset == "tiny" ? 4 : o.preset == "small" ? 16 : 128);
+  if (o.lora_rank == 0 || o.lora_rank < -1) fail("--lora-rank: expected a positive integer, got ", o.lora_rank);
+  const double alpha = double(rank) / 2.0;  // scale 0.5, so a wrong scale shows in the goldens
+
+  // Which projections carry adapters: the targets inside the action expert.
+  const std::regex targets(synth_lora_targets());
+  const ModelGraphs base = build_fastwam(c, FastWamOptions{{}, true});
+  LoraMap lora;
+  for (const Graph* g : {&base.prologue, &base.step})
+    for (ValueId id : g->weights()) {
+      const std::string& name = g->value(id).name;
+      if (name.rfind("mixtures.action.", 0) != 0 || !ends_with(name, ".weight") || name.find("interval_embedding") != std::string::npos) continue;
+      const std::string module = name.substr(0, name.size() - 7);
+      if (std::regex_match(module, targets)) lora[module] = LoraSpec{rank, alpha / double(rank), false};
+    }
+  const ModelGraphs adapted = build_fastwam(c, FastWamOptions{lora, true});
+
+  std::vector<Spec> base_specs, adapter_specs, scheduler_specs;
+  std::set<std::string> seen;
+  for (const Graph* g : {&adapted.prologue, &adapted.step})
+    for (ValueId id : g->weights()) {
+      const Value& v = g->value(id);
+      if (!seen.insert(v.name).second) continue;
+      const bool in_adapter = v.name.find(".lora_") != std::string::npos || v.name.find("interval_embedding") != std::string::npos;
+      (in_adapter ? adapter_specs : base_specs).push_back({in_adapter ? "base_model.model." + v.name : v.name, v.name, v.shape});
+    }
+  for (ValueId id : adapted.scheduler.weights()) {
+    const Value& v = adapted.scheduler.value(id);
+    scheduler_specs.push_back({v.name, "scheduler." + v.name, v.shape});
+  }
+
+  fs::create_directories(dir / "adapter");
+  auto say = [&](const std::string& line) { if (progress) progress(line); };
+  {
+    json j = json::parse(config_to_json(c));
+    j["synth"] = {{"preset", o.preset}, {"seed", o.seed}, {"lora_rank", rank}};
+    write_text(dir / "config.json", j.dump(2) + "\n");
+  }
+  say(cat("config.json: fastwam preset ", o.preset, " (seed ", o.seed, ")"));
+
+  if (o.shards == 1) {
+    write_specs(dir / "model.safetensors", base_specs, o.dtype, o, c, rank, progress);
+    say(cat("model.safetensors: ", base_specs.size(), " tensors"));
+  } else {
+    // Contiguous groups of roughly equal bytes, as HF's save_pretrained does.
+    uint64_t total = 0;
+    for (const Spec& s : base_specs) total += uint64_t(numel(s.shape)) * dtype_size(o.dtype);
+    json weight_map = json::object();
+    size_t next = 0;
+    for (int shard = 0; shard < o.shards; ++shard) {
+      char file[64];
+      std::snprintf(file, sizeof file, "model-%05d-of-%05d.safetensors", shard + 1, o.shards);
+      std::vector<Spec> part;
+      const uint64_t limit = total * uint64_t(shard + 1) / uint64_t(o.shards);
+      uint64_t bytes = 0;
+      for (size_t i = 0; i < next; ++i) bytes += uint64_t(numel(base_specs[i].shape)) * dtype_size(o.dtype);
+      while (next < base_specs.size() && (bytes < limit || shard == o.shards - 1)) {
+        bytes += uint64_t(numel(base_specs[next].shape)) * dtype_size(o.dtype);
+        weight_map[base_specs[next].name] = file;
+        part.push_back(base_specs[next++]);
+      }
+      write_specs(dir / file, part, o.dtype, o, c, rank, progress);
+      say(cat(file, ": ", part.size(), " tensors"));
+    }
+    write_text(dir / "model.safetensors.index.json",
+               json{{"metadata", {{"total_size", total}}}, {"weight_map", weight_map}}.dump(2) + "\n");
+  }
+
+  json adapter_config = {{"peft_type", "LORA"}, {"r", rank}, {"lora_alpha", alpha}, {"use_rslora", false},
+                         {"target_modules", synth_lora_targets()}, {"modules_to_save", {"interval_embedding"}},
+                         {"bias", "none"}, {"lora_dropout", 0.0}};
+  write_text(dir / "adapter" / "adapter_config.json", adapter_config.dump(2) + "\n");
+  write_specs(dir / "adapter" / "adapter_model.safetensors", adapter_specs, o.dtype, o, c, rank, progress);
+  say(cat("adapter/: LoRA rank ", rank, " on ", lora.size(), " projections + interval_embedding"));
+  write_specs(dir / "scheduler.safetensors", scheduler_specs, DType::F32, o, c, rank, progress);
+  say(cat("scheduler.safetensors: ", scheduler_specs.size(), " tensors"));
+
+  const size_t P = size_t(c.proprio_dim), A = size_t(c.action.action_dim);
+  json stats = {{"state", {{"mean", random_vector(o.seed, "stats.state.mean", P, 0.0, 1.0)},
+                           {"std", random_vector(o.seed, "stats.state.std", P, 1.0, 0.5)}}},
+                {"action", {{"mean", random_vector(o.seed, "stats.action.mean", A, 0.0, 1.0)},
+                            {"std", random_vector(o.seed, "stats.action.std", A, 1.0, 0.5)}}}};
+  write_text(dir / "stats.json", stats.dump(2) + "\n");
+  say("stats.json: z-score statistics for state and action");
+}
+
+}  // namespace wam

@@ -1,0 +1,130 @@
+// The reference executor against PyTorch: tests/reference/make_goldens.py builds the same networks from the
+// same export files with its own PyTorch modules (float64) and its outputs are committed as goldens. Here
+// the C++ side synthesizes the same export (deterministic), runs the same inputs and must agree within
+// |a - b| <= 1e-5 + 1e-4 |b|. A mismatch after a change to `wam synth` means: regenerate with scripts/make-goldens.
+#include <gtest/gtest.h>
+
+#include <nlohmann/json.hpp>
+
+#include "engine/reference_executor.h"
+#include "importer/export.h"
+#include "importer/safetensors.h"
+#include "importer/synth.h"
+#include "runtime/reference_runner.h"
+#include "tests/test_util.h"
+
+namespace wam {
+namespace {
+
+using testing::all_close;
+using testing::kAtol;
+using testing::kRtol;
+
+class GoldenTest : public ::testing::TestWithParam<std::string> {
+ protected:
+  static void SetUpTestSuite() {}
+
+  void SetUp() override {
+    const std::string preset = GetParam();
+    golden_ = std::make_unique<SafetensorsFile>(SafetensorsFile::open(std::string(WAM_GOLDEN_DIR) + "/" + preset + ".safetensors"));
+    SynthOptions options;
+    options.preset = preset;
+    options.seed = std::stoull(golden_->metadata().at("export_seed"));
+    synthesize_export(dir_ / "export", options);
+    model_ = std::make_unique<Export>(load_export(dir_ / "export"));
+    TensorMap given = {{"noise", g("input.noise")}, {"text", g("input.text")}, {"text_mask", g("input.text_mask")},
+                       {"state", g("input.state")}, {"obs_latent", g("input.obs_latent")}};
+    TensorMap generated;
+    inputs_ = complete_inputs(model_->config, given, 0, generated);
+    ASSERT_TRUE(generated.empty());
+  }
+
+  Tensor g(const std::string& name) const { return golden_->tensor(name); }
+  std::vector<std::vector<double>> cases(const std::string& key) const {
+    return nlohmann::json::parse(golden_->metadata().at(key)).get<std::vector<std::vector<double>>>();
+  }
+
+  testing::TempDir dir_;
+  std::unique_ptr<SafetensorsFile> golden_;
+  std::unique_ptr<Export> model_;
+  CallInputs inputs_;
+};
+
+TEST_P(GoldenTest, PrologueMatchesPyTorch) {
+  const ReferenceRunner runner(*model_);
+  const TensorMap out = runner.prologue(inputs_);
+  const std::vector<int> layers = nlohmann::json::parse(golden_->metadata().at("prologue_layers")).get<std::vector<int>>();
+  ASSERT_FALSE(layers.empty());
+  for (int n : layers) {
+    const std::string id = std::to_string(n);
+    for (const std::string& name : {"video." + id + ".k", "video." + id + ".v", "action." + id + ".cross_k", "action." + id + ".cross_v"})
+      EXPECT_TRUE(all_close(out.at(name), g("prologue." + name), kAtol, kRtol)) << name;
+  }
+  EXPECT_TRUE(all_close(out.at("video_head"), g("prologue.video_head"), kAtol, kRtol));
+  const Tensor& mask = out.at("context_mask");
+  const Tensor golden_mask = g("input.context_mask");
+  ASSERT_EQ(mask.shape(), golden_mask.shape());
+  for (int64_t i = 0; i < mask.numel(); ++i) EXPECT_EQ(mask.data_as<uint8_t>()[i], golden_mask.data_as<uint8_t>()[i]) << i;
+}
+
+TEST_P(GoldenTest, StudentVelocityMatchesPyTorchAtEveryInterval) {
+  const ReferenceRunner runner(*model_);
+  const TensorMap context = runner.prologue(inputs_);
+  const auto u_cases = cases("u_cases");
+  ASSERT_GE(u_cases.size(), 3u);
+  for (size_t i = 0; i < u_cases.size(); ++i) {
+    const std::string id = "u." + std::to_string(i);
+    std::vector<float> hidden;
+    const std::vector<float> u = runner.velocity(context, g(id + ".x").to_f32(), u_cases[i][0], u_cases[i][1], &hidden);
+    EXPECT_TRUE(all_close(u, g(id + ".velocity").to_f32(), kAtol, kRtol)) << id << " (t, r) = (" << u_cases[i][0] << ", " << u_cases[i][1] << ")";
+    EXPECT_TRUE(all_close(hidden, g(id + ".hidden").to_f32(), kAtol, kRtol)) << id;
+  }
+}
+
+TEST_P(GoldenTest, TeacherVelocityMatchesPyTorch) {
+  const ReferenceRunner teacher(*model_, /*teacher=*/true);
+  const TensorMap context = teacher.prologue(inputs_);
+  const auto teacher_cases = cases("teacher_cases");
+  ASSERT_FALSE(teacher_cases.empty());
+  for (size_t i = 0; i < teacher_cases.size(); ++i) {
+    const std::string id = "teacher." + std::to_string(i);
+    const std::vector<float> u = teacher.velocity(context, g(id + ".x").to_f32(), teacher_cases[i][0], teacher_cases[i][1]);
+    EXPECT_TRUE(all_close(u, g(id + ".velocity").to_f32(), kAtol, kRtol)) << id;
+  }
+}
+
+TEST_P(GoldenTest, FixedBudgetRolloutsMatchPyTorch) {
+  const ReferenceRunner runner(*model_);
+  const std::vector<int> budgets = nlohmann::json::parse(golden_->metadata().at("rollout_budgets")).get<std::vector<int>>();
+  ASSERT_EQ(budgets, (std::vector<int>{1, 2, 4, 10}));
+  for (int k : budgets) {
+    const CallResult r = runner.run_fixed(inputs_, k);
+    const std::string id = "rollout." + std::to_string(k);
+    EXPECT_EQ(r.evaluations, k);
+    EXPECT_TRUE(all_close(r.preview, g(id + ".preview"), kAtol, kRtol)) << id;
+    EXPECT_TRUE(all_close(r.action_normalized, g(id + ".action_normalized"), kAtol, kRtol)) << id;
+    EXPECT_TRUE(all_close(r.action, g(id + ".action"), kAtol, kRtol)) << id;
+  }
+}
+
+TEST_P(GoldenTest, SchedulerMatchesPyTorch) {
+  const ReferenceRunner runner(*model_);
+  const TensorMap context = runner.prologue(inputs_);
+  std::vector<float> hidden;
+  const std::vector<float> velocity = runner.velocity(context, inputs_.noise.to_f32(), 1.0, 0.0, &hidden);
+  const ActionConfig& ac = model_->config.action;
+  EXPECT_TRUE(all_close(velocity, g("preview.velocity").to_f32(), kAtol, kRtol));
+  const TensorMap out = run_reference(runner.graphs().scheduler, model_->scheduler_weights,
+                                      {{"action_hidden", Tensor::from_f32({ac.horizon, ac.hidden_dim}, hidden)},
+                                       {"action_velocity", Tensor::from_f32({ac.horizon, ac.action_dim}, velocity)},
+                                       {"state", g("input.state_normalized")},
+                                       {"text", inputs_.text},
+                                       {"text_mask", inputs_.text_mask}});
+  EXPECT_TRUE(all_close(out.at("risk"), g("scheduler.risk"), kAtol, kRtol));
+  EXPECT_TRUE(all_close(out.at("benefit"), g("scheduler.benefit"), kAtol, kRtol));
+}
+
+INSTANTIATE_TEST_SUITE_P(Presets, GoldenTest, ::testing::Values("tiny", "small"));
+
+}  // namespace
+}  // namespace wam

@@ -1,0 +1,171 @@
+#!/usr/bin/python3
+"""Writes golden tensors for a fastwam export, computed by the float64 reference (fastwam_reference.py).
+
+    /usr/bin/python3 tests/reference/make_goldens.py EXPORT_DIR OUT.safetensors [--seed S]
+
+Inputs are drawn as float32 with numpy's default_rng(S); every computation runs in float64 from those float32
+values; the outputs are stored as float32 (the context mask as U8). See README.md for the tensor names.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import safetensors_io  # noqa: E402
+from fastwam_reference import (FastWAMReference, apply_rope, encoder_by_hand,  # noqa: E402
+                               rope_angles_1d)
+
+U_CASES = [(1.0, 0.0), (0.75, 0.25), (0.5, 0.5), (0.3, 0.0)]
+TEACHER_CASES = [(0.6, 0.6), (1.0, 1.0)]
+ROLLOUT_BUDGETS = [1, 2, 4, 10]
+
+
+def make_inputs(ref, seed):
+    """Deterministic float32 inputs, drawn in a fixed order."""
+    cfg = ref.config
+    rng = np.random.default_rng(seed)
+    h, a = cfg["action"]["horizon"], cfg["action"]["action_dim"]
+    length, p = cfg["context"]["text_len"], cfg["context"]["proprio_dim"]
+    f32 = np.float32
+    inp = {}
+    inp["noise"] = rng.standard_normal((h, a)).astype(f32)
+    inp["text"] = rng.standard_normal((length, cfg["action"]["text_dim"])).astype(f32)
+    mask = np.ones(length, dtype=f32)
+    mask[length - length // 4:] = 0.0  # the last quarter of the tokens is padding
+    inp["text_mask"] = mask
+    st = ref.stats["state"]
+    inp["state"] = (rng.standard_normal(p) * st["std"] + st["mean"]).astype(f32)
+    inp["obs_latent"] = rng.standard_normal(
+        (cfg["video"]["in_dim"], 1, cfg["observation"]["latent_h"], cfg["observation"]["latent_w"])).astype(f32)
+    u_x = [rng.standard_normal((h, a)).astype(f32) for _ in U_CASES]
+    t_x = [rng.standard_normal((h, a)).astype(f32) for _ in TEACHER_CASES]
+    return inp, u_x, t_x
+
+
+def self_checks(ref, seq):
+    """Proves the semantics the goldens rely on; raises AssertionError if any fails."""
+    # 1. PyTorch's TransformerEncoderLayer stack (norm_first, GELU erf, eps 1e-5) == the pre-LN formula.
+    with torch.no_grad():
+        by_module = ref.sched.encode(seq)
+        by_hand = encoder_by_hand(ref.sched, seq)
+    err = float((by_module - by_hand).abs().max())
+    assert err < 1e-12, f"scheduler encoder: nn.TransformerEncoderLayer differs from the formula by {err}"
+    # 2. RoPE on pairs (2j, 2j+1) == complex multiplication by exp(i angle).
+    heads, d, s = ref.heads, ref.d, 5
+    x = torch.linspace(-1, 1, s * heads * d, dtype=torch.float64).reshape(s, heads * d)
+    ang = rope_angles_1d(torch.arange(s), d)
+    xc = torch.view_as_complex(x.reshape(s, heads, d // 2, 2).contiguous())
+    want = torch.view_as_real(xc * torch.polar(torch.ones_like(ang), ang)[:, None, :]).reshape(s, heads * d)
+    err = float((apply_rope(x, ang, heads, d) - want).abs().max())
+    assert err < 1e-12, f"RoPE differs from complex rotation by {err}"
+    return {"encoder_err": float((by_module - by_hand).abs().max())}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("export_dir")
+    ap.add_argument("out")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    torch.set_grad_enabled(False)
+    ref = FastWAMReference(args.export_dir)
+    cfg = ref.config
+    inp, u_x, t_x = make_inputs(ref, args.seed)
+    nl = cfg["action"]["num_layers"]
+    layers = sorted({0, nl - 1})
+
+    text_mask_u8 = (inp["text_mask"] != 0).astype(np.uint8)
+    context_mask = np.concatenate([text_mask_u8, np.ones(1, np.uint8)])
+    state_n = ref.normalize_state(inp["state"])
+
+    out = [(f"input.{k}", v) for k, v in inp.items()]
+    out.append(("input.context_mask", context_mask))
+    out.append(("input.state_normalized", state_n))
+
+    pro = ref.prologue(inp["text"], context_mask, state_n, inp["obs_latent"])
+    pro_t = ref.prologue(inp["text"], context_mask, state_n, inp["obs_latent"], teacher=True)
+    for n in layers:
+        out += [(f"prologue.video.{n}.k", pro[f"video.{n}.k"]), (f"prologue.video.{n}.v", pro[f"video.{n}.v"])]
+    for n in layers:
+        out += [(f"prologue.action.{n}.cross_k", pro[f"action.{n}.cross_k"]),
+                (f"prologue.action.{n}.cross_v", pro[f"action.{n}.cross_v"])]
+    out.append(("prologue.video_head", pro["video_head"]))
+    for n in layers:
+        out += [(f"teacher.prologue.action.{n}.cross_k", pro_t[f"action.{n}.cross_k"]),
+                (f"teacher.prologue.action.{n}.cross_v", pro_t[f"action.{n}.cross_v"])]
+
+    for i, ((t, r), x) in enumerate(zip(U_CASES, u_x)):
+        vel, hid = ref.u(x, t, r, pro)
+        out += [(f"u.{i}.x", x), (f"u.{i}.velocity", vel), (f"u.{i}.hidden", hid)]
+    teacher_vel = []
+    for j, ((t, r), x) in enumerate(zip(TEACHER_CASES, t_x)):
+        vel, hid = ref.u(x, t, r, pro_t, teacher=True)
+        teacher_vel.append(vel)
+        out += [(f"teacher.{j}.x", x), (f"teacher.{j}.velocity", vel), (f"teacher.{j}.hidden", hid)]
+
+    preview = ref.u(inp["noise"], 1.0, 0.0, pro)
+    out += [("preview.velocity", preview[0]), ("preview.hidden", preview[1])]
+    rollouts = {}
+    for k in ROLLOUT_BUDGETS:
+        act_n, x0_hat, _, _ = ref.rollout(inp["noise"], k, pro, preview=preview)
+        rollouts[k] = act_n
+        out += [(f"rollout.{k}.action_normalized", act_n), (f"rollout.{k}.preview", x0_hat),
+                (f"rollout.{k}.action", ref.denormalize_action(act_n))]
+
+    risk, benefit = ref.scheduler(preview[1], preview[0], state_n, inp["text"], text_mask_u8)
+    out += [("scheduler.risk", risk), ("scheduler.benefit", benefit)]
+    seq = ref.sched.tokens(preview[1], preview[0], state_n, torch.as_tensor(inp["text"], dtype=torch.float64),
+                           torch.as_tensor(text_mask_u8))
+    checks = self_checks(ref, seq)
+
+    # float32 storage; the mask stays U8
+    final = []
+    for name, v in out:
+        arr = v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else np.asarray(v)
+        if arr.dtype != np.uint8:
+            assert np.all(np.isfinite(arr)), f"{name} is not finite"
+            arr = arr.astype(np.float32)
+        final.append((name, arr))
+
+    meta = {
+        "format": "anystep-wam-goldens",
+        "seed": json.dumps(args.seed),
+        "u_cases": json.dumps([list(c) for c in U_CASES]),
+        "teacher_cases": json.dumps([list(c) for c in TEACHER_CASES]),
+        "rollout_budgets": json.dumps(ROLLOUT_BUDGETS),
+        "prologue_layers": json.dumps(layers),
+        "schedule_shift": json.dumps(ref.shift),
+        "adapted_modules": json.dumps(len(ref.adapted)),
+        "notes": ("float64 reference stored as float32; rollout.K.preview = x0_hat = noise - preview.velocity; "
+                  "preview.* = u(noise, 1, 0); teacher.* use the teacher prologue (no adapters); "
+                  "scheduler.* use preview.hidden/velocity, input.state_normalized, input.text, input.text_mask"),
+    }
+    # `wam synth` records what it made, so the C++ tests can synthesize the very same export.
+    synth = cfg.get("synth", {})
+    if "preset" in synth:
+        meta["export"] = str(synth["preset"])
+    if "seed" in synth:
+        meta["export_seed"] = str(synth["seed"])
+    safetensors_io.write(args.out, final, meta)
+
+    # report (warnings only: an export with zero-initialised LoRA B legitimately has student == teacher)
+    size = os.path.getsize(args.out)
+    print(f"{args.out}: {len(final)} tensors, {size} bytes; encoder self-check err {checks['encoder_err']:.2e}")
+    v_s, _ = ref.u(t_x[0], *TEACHER_CASES[0], pro)
+    d_st = float((v_s - teacher_vel[0]).abs().max())
+    d_k = float((rollouts[ROLLOUT_BUDGETS[-1]] - rollouts[1]).abs().max())
+    print(f"  |student - teacher| at {TEACHER_CASES[0]}: {d_st:.3e}; |rollout K={ROLLOUT_BUDGETS[-1]} - K=1|: {d_k:.3e}")
+    if d_st == 0:
+        print("  warning: student equals teacher (adapters have no effect)")
+    if size > 2_000_000:
+        print(f"  warning: golden file is {size} bytes (> 2 MB)")
+
+
+if __name__ == "__main__":
+    main()

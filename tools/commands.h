@@ -1,0 +1,19 @@
+// The `wam` subcommands; each file registers one on the CLI11 app and runs it.
+#pragma once
+
+#include <CLI/CLI.hpp>
+#include <functional>
+
+namespace wam {
+
+// A registered subcommand and its body; main() runs the parsed one inside the one error handler.
+struct Command {
+  CLI::App* app;
+  std::function<int()> run;
+};
+
+Command add_synth_command(CLI::App& app);
+Command add_inspect_command(CLI::App& app);
+Command add_run_command(CLI::App& app);
+
+}  // namespace wam

@@ -1,0 +1,133 @@
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
+#include "base/error.h"
+#include "graph/dump.h"
+#include "importer/export.h"
+#include "importer/safetensors.h"
+#include "tools/commands.h"
+
+namespace wam {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+bool starts_with(const std::string& s, const std::string& prefix) { return s.rfind(prefix, 0) == 0; }
+
+// Which part of the model a tensor belongs to, for parameter counts.
+std::string part_of(const std::string& name) {
+  if (name.find(".lora_") != std::string::npos) return "lora";
+  if (name.find("interval_embedding") != std::string::npos) return "interval_embedding";
+  if (starts_with(name, "mixtures.video.")) return "video";
+  if (starts_with(name, "mixtures.action.")) return "action";
+  if (starts_with(name, "proprio_encoder.")) return "proprio_encoder";
+  return "other";
+}
+
+json graph_json(const Graph& g) {
+  const GraphStats s = graph_stats(g);
+  return {{"nodes", s.nodes}, {"inputs", s.inputs}, {"weights", s.weights}, {"parameters", s.weight_elements},
+          {"constants", s.constants}, {"outputs", s.outputs}};
+}
+
+json inspect_export(const fs::path& dir) {
+  const Export ex = load_export(dir);
+  json parameters = json::object();
+  int64_t total = 0;
+  for (const auto& [name, t] : ex.weights) {
+    parameters[part_of(name)] = parameters.value(part_of(name), int64_t(0)) + t.numel();
+    total += t.numel();
+  }
+  int64_t scheduler = 0;
+  for (const auto& [name, t] : ex.scheduler_weights) scheduler += t.numel();
+  parameters["scheduler"] = scheduler;
+  parameters["total"] = total + scheduler;
+  json files = json::array();
+  for (const auto& f : ex.weight_files) files.push_back(fs::relative(f, dir).string());
+
+  const ModelGraphs graphs = ex.student_graphs();
+  const auto& ac = ex.adapter.config;
+  return {{"path", dir.string()},
+          {"kind", "export"},
+          {"family", ex.config.family},
+          {"weight_files", files},
+          {"weight_naming", ex.weight_naming},
+          {"tensors", ex.weights.size() + ex.scheduler_weights.size()},
+          {"parameters", parameters},
+          {"lora", {{"naming", ex.adapter.naming}, {"rank", ac.r}, {"alpha", ac.lora_alpha}, {"use_rslora", ac.use_rslora},
+                    {"applied", ex.adapter.lora.size()}, {"expected", ex.lora_expected}}},
+          {"budgets", ex.config.budgets},
+          {"graphs", {{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)},
+                      {"scheduler", graph_json(graphs.scheduler)}}}};
+}
+
+json inspect_file(const fs::path& path) {
+  const SafetensorsFile file = SafetensorsFile::open(path);
+  json tensors = json::array();
+  int64_t elements = 0;
+  for (const auto& e : file.entries()) {
+    tensors.push_back({{"name", e.name}, {"dtype", std::string(dtype_name(e.dtype))}, {"shape", e.shape},
+                       {"data_offsets", {e.begin, e.end}}});
+    elements += numel(e.shape);
+  }
+  return {{"path", path.string()}, {"kind", "safetensors"}, {"file_size", file.file_size()}, {"metadata", file.metadata()},
+          {"elements", elements}, {"tensors", tensors}};
+}
+
+void print_text(const json& j) {
+  if (j["kind"] == "safetensors") {
+    std::cout << j["path"].get<std::string>() << ": valid safetensors, " << j["tensors"].size() << " tensors, "
+              << j["elements"] << " elements, " << j["file_size"] << " bytes\n";
+    for (const auto& t : j["tensors"])
+      std::cout << "  " << t["name"].get<std::string>() << "  " << t["dtype"].get<std::string>() << " "
+                << shape_str(t["shape"].get<Shape>()) << "\n";
+    return;
+  }
+  std::cout << j["path"].get<std::string>() << ": " << j["family"].get<std::string>() << " export, "
+            << j["tensors"] << " tensors (" << j["weight_naming"].get<std::string>() << " names)\n  parameters:";
+  for (const auto& [part, count] : j["parameters"].items()) std::cout << " " << part << " " << count;
+  const json& l = j["lora"];
+  std::cout << "\n  lora: " << l["naming"].get<std::string>() << ", rank " << l["rank"] << ", " << l["applied"] << " of "
+            << l["expected"] << " target projections adapted\n  graphs:";
+  for (const auto& [name, g] : j["graphs"].items())
+    std::cout << " " << name << " " << g["nodes"] << " nodes / " << g["parameters"] << " parameters;";
+  std::cout << "\n";
+}
+
+}  // namespace
+
+Command add_inspect_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand("inspect", "validate and describe an export directory or a .safetensors file");
+  struct Args {
+    std::string path, graph;
+    bool json = false, dot = false;
+  };
+  auto a = std::make_shared<Args>();
+  cmd->add_option("path", a->path, "export directory or .safetensors file")->required();
+  cmd->add_flag("--json", a->json, "print JSON");
+  cmd->add_option("--graph", a->graph, "print one graph of an export: prologue | step | scheduler | teacher-step");
+  cmd->add_flag("--dot", a->dot, "with --graph: Graphviz DOT instead of text");
+  return {cmd, [a] {
+    const fs::path path = a->path;
+    if (!fs::exists(path)) fail(path.string(), ": no such file or directory");
+    if (!a->graph.empty()) {
+      if (!fs::is_directory(path)) fail("--graph needs an export directory");
+      const Export ex = load_export(path);
+      const ModelGraphs graphs = a->graph == "teacher-step" ? ex.teacher_graphs() : ex.student_graphs();
+      const Graph* g = a->graph == "prologue" ? &graphs.prologue
+                     : a->graph == "step" || a->graph == "teacher-step" ? &graphs.step
+                     : a->graph == "scheduler" ? &graphs.scheduler : nullptr;
+      if (!g) fail("--graph: expected prologue, step, scheduler or teacher-step, got '", a->graph, "'");
+      std::cout << (a->dot ? graph_to_dot(*g) : graph_to_text(*g));
+      return 0;
+    }
+    const json j = fs::is_directory(path) ? inspect_export(path) : inspect_file(path);
+    if (a->json) std::cout << j.dump(2) << "\n";
+    else print_text(j);
+    return 0;
+  }};
+}
+
+}  // namespace wam

@@ -1,0 +1,73 @@
+#include <chrono>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
+#include "base/error.h"
+#include "importer/safetensors.h"
+#include "runtime/reference_runner.h"
+#include "tools/commands.h"
+
+namespace wam {
+
+Command add_run_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand("run", "denoise one action chunk (reference executor)");
+  struct Args {
+    std::string model, inputs, output, policy = "fixed:4";
+    uint64_t seed = 0;
+    bool json = false, teacher = false;
+  };
+  auto a = std::make_shared<Args>();
+  cmd->add_option("model", a->model, "export directory")->required();
+  cmd->add_option("--inputs", a->inputs, "input tensors (.safetensors); missing ones are generated from --seed");
+  cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
+  cmd->add_option("--policy", a->policy, "fixed:K")->default_val("fixed:4");
+  cmd->add_option("--seed", a->seed, "seed for inputs not given")->default_val(0);
+  cmd->add_flag("--teacher", a->teacher, "run the base model without adapters and interval branch");
+  cmd->add_flag("--json", a->json, "print a JSON summary");
+  return {cmd, [a] {
+    namespace fs = std::filesystem;
+    if (fs::exists(a->output) && fs::is_directory(a->output)) fail(a->output, ": is a directory");
+    const auto start = std::chrono::steady_clock::now();
+    const Export model = load_export(a->model);
+    const int budget = parse_fixed_policy(a->policy, model.config.budgets);
+    TensorMap given;
+    if (!a->inputs.empty()) {
+      const SafetensorsFile file = SafetensorsFile::open(a->inputs);
+      for (const auto& e : file.entries()) given[e.name] = file.tensor(e.name);
+    }
+    TensorMap generated;
+    const CallInputs inputs = with_context(a->inputs.empty() ? "inputs" : a->inputs,
+                                           [&] { return complete_inputs(model.config, given, a->seed, generated); });
+    const auto loaded = std::chrono::steady_clock::now();
+    const ReferenceRunner runner(model, a->teacher);
+    const CallResult result = runner.run_fixed(inputs, budget);
+    const auto done = std::chrono::steady_clock::now();
+
+    Tensor budget_tensor = Tensor::zeros(DType::I32, {1});
+    budget_tensor.mutable_data_as<int32_t>()[0] = result.budget;
+    std::vector<std::pair<std::string, Tensor>> out = {{"action", result.action},
+                                                       {"action_normalized", result.action_normalized},
+                                                       {"preview", result.preview},
+                                                       {"budget", budget_tensor}};
+    for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
+    write_safetensors(a->output, out, {{"policy", a->policy}, {"executor", "reference"}, {"seed", std::to_string(a->seed)}});
+
+    const double load_ms = std::chrono::duration<double, std::milli>(loaded - start).count();
+    const double call_ms = std::chrono::duration<double, std::milli>(done - loaded).count();
+    if (a->json) {
+      nlohmann::json j = {{"output", a->output}, {"policy", a->policy}, {"budget", result.budget},
+                          {"evaluations", result.evaluations}, {"executor", "reference"}, {"teacher", a->teacher},
+                          {"load_ms", load_ms}, {"call_ms", call_ms}};
+      for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
+      std::cout << j.dump(2) << "\n";
+    } else {
+      std::cout << "budget " << result.budget << ": " << result.evaluations << " denoiser evaluations (reference executor) in "
+                << call_ms << " ms; wrote action, action_normalized, preview, budget";
+      if (!generated.empty()) std::cout << " and the generated inputs";
+      std::cout << " to " << a->output << "\n";
+    }
+    return 0;
+  }};
+}
+
+}  // namespace wam
