@@ -116,22 +116,69 @@ class Interpreter {
     for (size_t i = size_t(axis) + 1; i < s.size(); ++i) inner *= s[i];
   }
 
+  static double gelu_tanh(double x) { return 0.5 * x * (1.0 + std::tanh(std::sqrt(2.0 / M_PI) * (x + 0.044715 * x * x * x))); }
+
+  // y[m, j] = epilogue(sum_k x[m, k] w[j, k] + b[j], flat index of y); trailing weight dims flatten into K.
+  template <class Epilogue>
+  static void linear(const Buffer& x, const Buffer& w, const Buffer* b, Buffer& y, Epilogue epilogue) {
+    const int64_t N = w.shape[0];
+    const int64_t K = static_cast<int64_t>(w.f.size()) / N;
+    const int64_t rows = static_cast<int64_t>(x.f.size()) / K;
+    for (int64_t m = 0; m < rows; ++m)
+      for (int64_t j = 0; j < N; ++j) {
+        double acc = b ? double(b->f[j]) : 0.0;
+        for (int64_t k = 0; k < K; ++k) acc += double(x.f[m * K + k]) * double(w.f[j * K + k]);
+        y.f[m * N + j] = static_cast<float>(epilogue(acc, m * N + j));
+      }
+  }
+
+  // LayerNorm (centered) or RMSNorm over the last axis, then * mul + add when given.
+  static void norm(const Buffer& x, bool centered, double eps, const Buffer* mul, const Buffer* add, Buffer& y) {
+    const int64_t C = x.shape.back();
+    const int64_t rows = static_cast<int64_t>(x.f.size()) / C;
+    for (int64_t m = 0; m < rows; ++m) {
+      const float* xr = &x.f[m * C];
+      double mean = 0.0, sq = 0.0;
+      if (centered) {
+        for (int64_t c = 0; c < C; ++c) mean += xr[c];
+        mean /= double(C);
+      }
+      for (int64_t c = 0; c < C; ++c) sq += (xr[c] - mean) * (xr[c] - mean);
+      const double inv = 1.0 / std::sqrt(sq / double(C) + eps);
+      for (int64_t c = 0; c < C; ++c) {
+        double v = (xr[c] - mean) * inv;
+        if (mul) v *= mul->f[c];
+        if (add) v += add->f[c];
+        y.f[m * C + c] = static_cast<float>(v);
+      }
+    }
+  }
+
+  // Rotates the (even, odd) pairs of every head of x [T, heads * 2 * half] by the angle tables [T, half].
+  static void rope(const Buffer& x, const Buffer& cs, const Buffer& sn, int64_t heads, Buffer& y) {
+    const int64_t T = x.shape[0], W = x.shape[1];
+    const int64_t half = W / heads / 2;
+    for (int64_t t = 0; t < T; ++t)
+      for (int64_t h = 0; h < heads; ++h)
+        for (int64_t j = 0; j < half; ++j) {
+          const int64_t i = t * W + h * 2 * half + 2 * j;
+          const double c = cs.f[t * half + j], s = sn.f[t * half + j];
+          const double re = x.f[i], im = x.f[i + 1];
+          y.f[i] = static_cast<float>(re * c - im * s);
+          y.f[i + 1] = static_cast<float>(re * s + im * c);
+        }
+  }
+
   void eval(const Node& n) {
     const Attrs& a = n.attrs;
     switch (n.op) {
-      case Op::Linear: {
-        const Buffer& x = in(n, 0);
-        const Buffer& w = in(n, 1);
-        Buffer& y = out(n);
-        const int64_t N = w.shape[0];
-        const int64_t K = static_cast<int64_t>(w.f.size()) / N;
-        const int64_t rows = static_cast<int64_t>(x.f.size()) / K;
-        for (int64_t m = 0; m < rows; ++m)
-          for (int64_t j = 0; j < N; ++j) {
-            double acc = n.inputs.size() == 3 ? double(in(n, 2).f[j]) : 0.0;
-            for (int64_t k = 0; k < K; ++k) acc += double(x.f[m * K + k]) * double(w.f[j * K + k]);
-            y.f[m * N + j] = static_cast<float>(acc);
-          }
+      case Op::Linear: linear(in(n, 0), in(n, 1), n.inputs.size() == 3 ? &in(n, 2) : nullptr, out(n), [](double v, int64_t) { return v; }); break;
+      case Op::LinearGeluTanh: linear(in(n, 0), in(n, 1), &in(n, 2), out(n), [](double v, int64_t) { return gelu_tanh(v); }); break;
+      case Op::LinearGatedResidual: {
+        const Buffer& residual = in(n, 3);
+        const Buffer& gate = in(n, 4);
+        const int64_t N = in(n, 1).shape[0];
+        linear(in(n, 0), in(n, 1), &in(n, 2), out(n), [&](double v, int64_t i) { return double(residual.f[i]) + double(gate.f[i % N]) * v; });
         break;
       }
       case Op::Add: binary(n, [](double x, double y) { return x + y; }); break;
@@ -144,55 +191,26 @@ class Interpreter {
       }
       case Op::SiLU: unary(n, [](double x) { return x / (1.0 + std::exp(-x)); }); break;
       case Op::Sigmoid: unary(n, [](double x) { return 1.0 / (1.0 + std::exp(-x)); }); break;
-      case Op::GeluTanh:
-        unary(n, [](double x) { return 0.5 * x * (1.0 + std::tanh(std::sqrt(2.0 / M_PI) * (x + 0.044715 * x * x * x))); });
-        break;
+      case Op::GeluTanh: unary(n, gelu_tanh); break;
       case Op::GeluErf: unary(n, [](double x) { return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0))); }); break;
-      case Op::LayerNorm:
-      case Op::RMSNorm: {
-        const Buffer& x = in(n, 0);
-        Buffer& y = out(n);
-        const double eps = a.scalar("eps");
-        const int64_t C = x.shape.back();
-        const int64_t rows = static_cast<int64_t>(x.f.size()) / C;
-        for (int64_t m = 0; m < rows; ++m) {
-          const float* xr = &x.f[m * C];
-          double mean = 0.0, sq = 0.0;
-          if (n.op == Op::LayerNorm) {
-            for (int64_t c = 0; c < C; ++c) mean += xr[c];
-            mean /= double(C);
-          }
-          for (int64_t c = 0; c < C; ++c) sq += (xr[c] - mean) * (xr[c] - mean);
-          const double inv = 1.0 / std::sqrt(sq / double(C) + eps);
-          for (int64_t c = 0; c < C; ++c) {
-            double v = (xr[c] - mean) * inv;
-            if (n.inputs.size() >= 2) v *= in(n, 1).f[c];
-            if (n.inputs.size() == 3) v += in(n, 2).f[c];
-            y.f[m * C + c] = static_cast<float>(v);
-          }
-        }
+      case Op::LayerNorm: {
+        const Buffer* w = n.inputs.size() >= 2 ? &in(n, 1) : nullptr;
+        const Buffer* b = n.inputs.size() == 3 ? &in(n, 2) : nullptr;
+        norm(in(n, 0), true, a.scalar("eps"), w, b, out(n));
+        break;
+      }
+      case Op::RMSNorm: norm(in(n, 0), false, a.scalar("eps"), &in(n, 1), nullptr, out(n)); break;
+      case Op::LayerNormScaleShift: norm(in(n, 0), true, a.scalar("eps"), &in(n, 1), &in(n, 2), out(n)); break;
+      case Op::RMSNormRope: {
+        Buffer normed;
+        normed.shape = in(n, 0).shape;
+        normed.f.assign(in(n, 0).f.size(), 0.0f);
+        norm(in(n, 0), false, a.scalar("eps"), &in(n, 1), nullptr, normed);
+        rope(normed, in(n, 2), in(n, 3), static_cast<int64_t>(a.scalar("heads")), out(n));
         break;
       }
       case Op::Attention: attention(n); break;
-      case Op::Rope: {
-        const Buffer& x = in(n, 0);
-        const Buffer& cs = in(n, 1);
-        const Buffer& sn = in(n, 2);
-        Buffer& y = out(n);
-        const int64_t T = x.shape[0], W = x.shape[1];
-        const int64_t heads = static_cast<int64_t>(a.scalar("heads"));
-        const int64_t half = W / heads / 2;
-        for (int64_t t = 0; t < T; ++t)
-          for (int64_t h = 0; h < heads; ++h)
-            for (int64_t j = 0; j < half; ++j) {
-              const int64_t i = t * W + h * 2 * half + 2 * j;
-              const double c = cs.f[t * half + j], s = sn.f[t * half + j];
-              const double re = x.f[i], im = x.f[i + 1];
-              y.f[i] = static_cast<float>(re * c - im * s);
-              y.f[i + 1] = static_cast<float>(re * s + im * c);
-            }
-        break;
-      }
+      case Op::Rope: rope(in(n, 0), in(n, 1), in(n, 2), static_cast<int64_t>(a.scalar("heads")), out(n)); break;
       case Op::Concat: {
         Buffer& y = out(n);
         int64_t outer, dim, inner;
@@ -309,27 +327,30 @@ class Interpreter {
     for (int64_t h = 0; h < heads; ++h)
       for (int64_t i = 0; i < Tq; ++i) {
         double top = -std::numeric_limits<double>::infinity();
+        int64_t visible = 0;
         for (int64_t j = 0; j < Tk; ++j) {
           const bool allowed = !mask || mask->bytes[per_query ? i * Tk + j : j] != 0;
           if (!allowed) {
             scores[j] = -std::numeric_limits<double>::infinity();
             continue;
           }
+          ++visible;
           double dot = 0.0;
           for (int64_t d = 0; d < D; ++d) dot += double(q.f[i * W + h * D + d]) * double(k.f[j * W + h * D + d]);
           scores[j] = dot * scale;
           top = std::max(top, scores[j]);
         }
-        // A query whose keys are all masked gets zeros (no NaN), as a defined, documented result.
+        // A query whose keys are all masked gets zeros (no NaN), as a defined, documented result. The mask decides
+        // that, not the sum: `total > 0.0` used to turn a NaN score (NaN in q or k) into zeros instead of NaN.
         double total = 0.0;
         for (int64_t j = 0; j < Tk; ++j) {
-          scores[j] = std::isinf(scores[j]) ? 0.0 : std::exp(scores[j] - top);
+          scores[j] = std::isinf(scores[j]) && scores[j] < 0 ? 0.0 : std::exp(scores[j] - top);
           total += scores[j];
         }
         for (int64_t d = 0; d < D; ++d) {
           double acc = 0.0;
           for (int64_t j = 0; j < Tk; ++j) acc += scores[j] * double(v.f[j * W + h * D + d]);
-          y.f[i * W + h * D + d] = total > 0.0 ? static_cast<float>(acc / total) : 0.0f;
+          y.f[i * W + h * D + d] = visible > 0 ? static_cast<float>(acc / total) : 0.0f;
         }
       }
   }

@@ -137,7 +137,8 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
     }
     case Op::Rope: {
       const int64_t heads = static_cast<int64_t>(attrs.scalar("heads"));
-      require(s0.size() == 2 && s0[1] % (2 * heads) == 0, cat("Rope: x ", shape_str(s0), " for ", heads, " heads"));
+      // heads > 0 first: `%` by zero was a SIGFPE instead of an error (tests/graph/ir_test.cpp).
+      require(heads > 0 && s0.size() == 2 && s0[1] % (2 * heads) == 0, cat("Rope: x ", shape_str(s0), " for ", heads, " heads"));
       const Shape table{s0[0], s0[1] / heads / 2};
       require(in[1]->shape == table && in[2]->shape == table, cat("Rope: tables must be ", shape_str(table)));
       out.shape = s0;
@@ -166,7 +167,9 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
     }
     case Op::Reshape: {
       const auto& shape = attrs.list("shape");
-      require(numel(shape) == numel(s0), cat("Reshape: ", shape_str(s0), " to ", shape_str(shape)));
+      // Negative dims whose product matched used to pass (numel() assumes validated shapes).
+      require(std::all_of(shape.begin(), shape.end(), [](int64_t d) { return d >= 0; }) && numel(shape) == numel(s0),
+              cat("Reshape: ", shape_str(s0), " to ", shape_str(shape)));
       out.shape = shape;
       break;
     }
@@ -180,6 +183,8 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
     case Op::Patchify: {
       const auto& p = attrs.list("patch");
       require(s0.size() == 4 && p.size() == 3, "Patchify: x must be [C, F, H, W] and patch 3 numbers");
+      // A zero patch size reached `%` by zero (SIGFPE) instead of an error.
+      require(p[0] > 0 && p[1] > 0 && p[2] > 0, cat("Patchify: patch ", shape_str(p), " must be positive"));
       require(s0[1] % p[0] == 0 && s0[2] % p[1] == 0 && s0[3] % p[2] == 0, cat("Patchify: ", shape_str(s0), " not divisible by patch"));
       out.shape = {(s0[1] / p[0]) * (s0[2] / p[1]) * (s0[3] / p[2]), s0[0] * p[0] * p[1] * p[2]};
       break;
@@ -189,6 +194,36 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
       const int64_t axis = normalize_axis(static_cast<int64_t>(attrs.scalar("axis")), s0.size());
       out.shape = s0;
       out.shape.erase(out.shape.begin() + axis);
+      break;
+    }
+    case Op::LinearGeluTanh:
+    case Op::LinearGatedResidual: {
+      const Shape& w = in[1]->shape;
+      require(w.size() >= 2 && !s0.empty(), cat(op_name(op), " needs x of rank >= 1 and a weight of rank >= 2"));
+      require(s0.back() == numel(Shape(w.begin() + 1, w.end())), cat(op_name(op), ": x width ", s0.back(), " vs weight ", shape_str(w)));
+      require(in[2]->shape == Shape{w[0]}, cat(op_name(op), ": bias ", shape_str(in[2]->shape), " for ", w[0], " outputs"));
+      out.shape = s0;
+      out.shape.back() = w[0];
+      if (op == Op::LinearGatedResidual) {
+        require(in[3]->shape == out.shape, cat("LinearGatedResidual: residual ", shape_str(in[3]->shape), " vs output ", shape_str(out.shape)));
+        require(in[4]->shape == Shape{w[0]}, cat("LinearGatedResidual: gate ", shape_str(in[4]->shape), " for ", w[0], " outputs"));
+      }
+      break;
+    }
+    case Op::LayerNormScaleShift: {
+      require(!s0.empty() && in[1]->shape == Shape{s0.back()} && in[2]->shape == Shape{s0.back()},
+              cat("LayerNormScaleShift: mul and add must be [", s0.empty() ? 0 : s0.back(), "]"));
+      attrs.scalar("eps");
+      out.shape = s0;
+      break;
+    }
+    case Op::RMSNormRope: {
+      const int64_t heads = static_cast<int64_t>(attrs.scalar("heads"));
+      attrs.scalar("eps");
+      require(heads > 0 && s0.size() == 2 && s0[1] % (2 * heads) == 0 && in[1]->shape == Shape{s0[1]}, cat("RMSNormRope: x ", shape_str(s0), " weight ", shape_str(in[1]->shape)));
+      const Shape table{s0[0], s0[1] / heads / 2};
+      require(in[2]->shape == table && in[3]->shape == table, cat("RMSNormRope: tables must be ", shape_str(table)));
+      out.shape = s0;
       break;
     }
     case Op::MaskedMean: {

@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "base/error.h"
+#include "importer/strict_json.h"
 
 namespace wam {
 namespace {
@@ -56,8 +57,25 @@ class Fields {
     return j_.at(key);
   }
   bool has(const std::string& key) const { return j_.contains(key); }
+
+  // A misspelt field must not be silently ignored: every key of the object must be one this engine reads.
+  void only(std::initializer_list<const char*> known) const {
+    for (const auto& [key, value] : j_.items()) {
+      bool ok = false;
+      for (const char* k : known) ok = ok || key == k;
+      if (!ok) {
+        std::string list;
+        for (const char* k : known) list += std::string(list.empty() ? "" : ", ") + k;
+        fail(where(key), "unknown field (expected one of: ", list, ")");
+      }
+    }
+  }
   std::string field(const std::string& key) const { return path_.empty() ? key : path_ + "." + key; }
-  std::string where(const std::string& key) const { return (key.empty() ? path_ : field(key)) + ": "; }
+  std::string where(const std::string& key) const {
+    // The root object has no path: its own errors must read "config.json: expected ...", not "config.json: : ...".
+    const std::string path = key.empty() ? path_ : field(key);
+    return path.empty() ? "" : path + ": ";
+  }
   const json& raw() const { return j_; }
 
   static std::string shown(const json& v) {
@@ -83,6 +101,9 @@ void read_expert(const Fields& f, ExpertConfig& e) {
 
 ModelConfig parse(const json& root) {
   const Fields top(root, "");
+  // `synth` is what `wam synth` records about how it made the export; informational only.
+  top.only({"format", "format_version", "family", "video", "action", "context", "observation", "schedule", "budgets",
+            "interval", "scheduler", "thresholds", "synth"});
   ModelConfig c;
   if (top.string("format") != "anystep-wam-export") fail("format: expected \"anystep-wam-export\", got ", Fields::shown(top.get("format")));
   if (top.positive_int("format_version") != kFormatVersion)
@@ -91,6 +112,8 @@ ModelConfig parse(const json& root) {
   if (c.family != "fastwam") fail("family: expected \"fastwam\" (the only family built so far), got \"", c.family, "\"");
 
   const Fields video = top.object("video");
+  video.only({"hidden_dim", "ffn_dim", "num_heads", "head_dim", "num_layers", "text_dim", "freq_dim", "eps", "in_dim",
+              "out_dim", "patch_size"});
   read_expert(video, c.video);
   c.video.in_dim = video.positive_int("in_dim");
   c.video.out_dim = video.positive_int("out_dim");
@@ -104,6 +127,8 @@ ModelConfig parse(const json& root) {
   if (c.video.patch_size[0] != 1) fail("video.patch_size: the first-frame prefix needs a temporal patch of 1, got ", c.video.patch_size[0]);
 
   const Fields action = top.object("action");
+  action.only({"hidden_dim", "ffn_dim", "num_heads", "head_dim", "num_layers", "text_dim", "freq_dim", "eps", "action_dim",
+               "horizon"});
   read_expert(action, c.action);
   c.action.action_dim = action.positive_int("action_dim");
   c.action.horizon = action.positive_int("horizon");
@@ -117,13 +142,16 @@ ModelConfig parse(const json& root) {
   if (c.video.head_dim < 6) fail("video.head_dim: 3D RoPE needs at least 6, got ", c.video.head_dim);
 
   const Fields context = top.object("context");
+  context.only({"text_len", "proprio_dim"});
   c.text_len = context.positive_int("text_len");
   c.proprio_dim = context.positive_int("proprio_dim");
   const Fields obs = top.object("observation");
+  obs.only({"latent_h", "latent_w"});
   c.latent_h = obs.positive_int("latent_h");
   c.latent_w = obs.positive_int("latent_w");
   if (c.latent_h % c.video.patch_size[1]) fail("observation.latent_h: ", c.latent_h, " is not divisible by the patch height ", c.video.patch_size[1]);
   if (c.latent_w % c.video.patch_size[2]) fail("observation.latent_w: ", c.latent_w, " is not divisible by the patch width ", c.video.patch_size[2]);
+  top.object("schedule").only({"shift"});
   c.shift = top.object("schedule").number("shift", 0.0, 1000.0, true);
 
   if (top.has("budgets")) {
@@ -139,9 +167,11 @@ ModelConfig parse(const json& root) {
   } else {
     for (int k = 1; k <= 10; ++k) c.budgets.push_back(k);
   }
+  top.object("interval").only({"gate"});
   c.interval_gate = top.object("interval").number("gate", 0.0, 1.0);
 
   const Fields s = top.object("scheduler");
+  s.only({"width", "layers", "heads", "ffn", "modalities"});
   c.scheduler.width = s.positive_int("width");
   c.scheduler.layers = s.positive_int("layers");
   c.scheduler.heads = s.positive_int("heads");
@@ -160,6 +190,7 @@ ModelConfig parse(const json& root) {
   const Fields thresholds = top.object("thresholds");
   for (const std::string& m : c.scheduler.modalities) {
     const Fields t = thresholds.object(m);
+    t.only({"easy", "hard"});
     c.thresholds[m] = {t.number("easy", 0.0, 1.0), t.number("hard", 0.0, 1.0)};
   }
   for (const auto& [key, value] : thresholds.raw().items())
@@ -171,11 +202,7 @@ ModelConfig parse(const json& root) {
 
 ModelConfig parse_config(const std::string& json_text, const std::string& file_label) {
   json root;
-  try {
-    root = json::parse(json_text);
-  } catch (const json::parse_error& e) {
-    fail(file_label, ": not valid JSON: ", e.what());
-  }
+  root = with_context(file_label, [&] { return parse_strict_json(json_text, "field"); });
   return with_context(file_label, [&] { return parse(root); });
 }
 

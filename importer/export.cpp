@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "base/error.h"
+#include "importer/strict_json.h"
 #include "importer/config.h"
 #include "importer/name_map.h"
 
@@ -57,11 +58,7 @@ std::vector<double> number_array(const json& j, const std::string& field, size_t
 
 NormStats parse_stats(const std::string& text, const std::string& label, int64_t state_dim, int64_t action_dim) {
   json root;
-  try {
-    root = json::parse(text);
-  } catch (const json::parse_error& e) {
-    fail(label, ": not valid JSON: ", e.what());
-  }
+  root = with_context(label, [&] { return parse_strict_json(text, "field"); });
   return with_context(label, [&] {
     NormStats s;
     auto group = [&](const char* key, int64_t size, std::vector<double>& mean, std::vector<double>& std) {

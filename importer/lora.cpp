@@ -13,6 +13,7 @@
 #include <utility>
 
 #include "base/error.h"
+#include "importer/strict_json.h"
 #include "importer/safetensors.h"
 
 namespace wam {
@@ -66,11 +67,7 @@ void reject_pattern(const json& j, const std::string& label, const std::string& 
 
 ParsedConfig parse_config_impl(const std::string& text, const std::string& label) {
   json j;
-  try {
-    j = json::parse(text);
-  } catch (const json::exception& e) {
-    fail(label, ": invalid JSON: ", e.what());
-  }
+  j = with_context(label, [&] { return parse_strict_json(text, "field"); });
   if (!j.is_object()) fail(label, ": expected a JSON object, got ", shown(j));
   auto get = [&](const std::string& key) -> const json& {
     if (!j.contains(key)) fail(label, ": ", key, ": missing");

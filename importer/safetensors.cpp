@@ -17,6 +17,7 @@
 #include <tuple>
 
 #include "base/error.h"
+#include "importer/strict_json.h"
 
 namespace wam {
 namespace {
@@ -65,52 +66,6 @@ size_t first_invalid_utf8(std::string_view text) {
     i += length;
   }
   return std::string_view::npos;
-}
-
-// Parses `text` as one JSON value, rejecting duplicate keys at any depth: nlohmann would silently keep the
-// last one, which lets two readers of the same file disagree. `top_noun` names a top-level key in messages
-// ("tensor name"); nested keys are named with the key path that leads to their object.
-json parse_json_unique(std::string_view text, std::string_view top_noun) {
-  struct Frame {
-    std::set<std::string> keys;
-    std::string path;  // e.g. "weight" or "weight_map"; empty for the top-level object
-    std::string last_key;
-  };
-  std::vector<Frame> frames;
-  // Arrays push no frame, but an object inside an array must still know where it sits for messages.
-  json::parser_callback_t callback = [&](int, json::parse_event_t event, json& parsed) {
-    switch (event) {
-      case json::parse_event_t::object_start: {
-        std::string path;
-        if (!frames.empty())
-          path =
-              frames.back().path.empty() ? frames.back().last_key : frames.back().path + "." + frames.back().last_key;
-        frames.push_back({{}, std::move(path), {}});
-        break;
-      }
-      case json::parse_event_t::object_end:
-        frames.pop_back();
-        break;
-      case json::parse_event_t::key: {
-        Frame& frame = frames.back();
-        std::string key = parsed.get<std::string>();
-        if (!frame.keys.insert(key).second) {
-          if (frames.size() == 1) fail("duplicate ", top_noun, " ", in_quotes(key));
-          fail("duplicate key ", in_quotes(key), " in object ", in_quotes(frame.path));
-        }
-        frame.last_key = std::move(key);
-        break;
-      }
-      default:
-        break;
-    }
-    return true;
-  };
-  try {
-    return json::parse(text.begin(), text.end(), callback);
-  } catch (const json::exception& e) {
-    fail("not valid JSON (", e.what(), ")");
-  }
 }
 
 std::string_view type_of(const json& value) { return value.type_name(); }
@@ -197,7 +152,7 @@ Header parse_header(std::string_view text, uint64_t data_size) {
   // Writers pad the header with spaces to align the data; only that padding may follow the object.
   const size_t last = text.find_last_not_of(' ');
   const std::string_view body = last == std::string_view::npos ? std::string_view() : text.substr(0, last + 1);
-  const json root = with_context("header", [&] { return parse_json_unique(body, "tensor name"); });
+  const json root = with_context("header", [&] { return parse_strict_json(body, "tensor name"); });
   if (!root.is_object()) fail("header is not a JSON object, got ", type_of(root));
   if (body.front() != '{' || body.back() != '}')
     fail("header has bytes other than space padding around the JSON object");
@@ -425,7 +380,7 @@ WeightStore WeightStore::open_index(const std::filesystem::path& index_path) {
   if (!in) fail(where, ": cannot open index: ", errno_text(errno));
   const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   if (in.bad()) fail(where, ": cannot read index");
-  const json root = with_context(where, [&] { return parse_json_unique(text, "top-level key"); });
+  const json root = with_context(where, [&] { return parse_strict_json(text, "top-level key"); });
   if (!root.is_object()) fail(where, ": index is not a JSON object, got ", type_of(root));
   if (root.contains("metadata") && !root.at("metadata").is_object())
     fail(where, ": \"metadata\" must be an object, got ", type_of(root.at("metadata")));

@@ -200,7 +200,9 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
     write_specs(dir / "model.safetensors", base_specs, o.dtype, o, c, rank, progress);
     say(cat("model.safetensors: ", base_specs.size(), " tensors"));
   } else {
-    // Contiguous groups of roughly equal bytes, as HF's save_pretrained does.
+    // Contiguous groups of roughly equal bytes, as HF's save_pretrained does; never an empty shard.
+    if (size_t(o.shards) > base_specs.size())
+      fail("--shards: ", o.shards, " shards for ", base_specs.size(), " tensors would leave some empty");
     uint64_t total = 0;
     for (const Spec& s : base_specs) total += uint64_t(numel(s.shape)) * dtype_size(o.dtype);
     json weight_map = json::object();
@@ -212,7 +214,9 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
       const uint64_t limit = total * uint64_t(shard + 1) / uint64_t(o.shards);
       uint64_t bytes = 0;
       for (size_t i = 0; i < next; ++i) bytes += uint64_t(numel(base_specs[i].shape)) * dtype_size(o.dtype);
-      while (next < base_specs.size() && (bytes < limit || shard == o.shards - 1)) {
+      // Each shard takes at least one tensor and leaves at least one for every shard after it.
+      while (next < base_specs.size() && (part.empty() || ((bytes < limit || shard == o.shards - 1) &&
+                                                          base_specs.size() - next > size_t(o.shards - 1 - shard)))) {
         bytes += uint64_t(numel(base_specs[next].shape)) * dtype_size(o.dtype);
         weight_map[base_specs[next].name] = file;
         part.push_back(base_specs[next++]);

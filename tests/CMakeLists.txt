@@ -12,9 +12,46 @@ function(wam_test name)
 endfunction()
 
 wam_test(importer_test
-  SOURCES importer/safetensors_test.cpp importer/lora_test.cpp
+  SOURCES importer/safetensors_test.cpp importer/lora_test.cpp importer/config_test.cpp importer/name_map_test.cpp importer/export_test.cpp
   LIBS wam_importer)
 
 wam_test(engine_test
-  SOURCES engine/reference_executor_golden_test.cpp
+  SOURCES engine/reference_executor_golden_test.cpp engine/reference_executor_test.cpp
   LIBS wam_runtime nlohmann_json::nlohmann_json)
+
+# Kernel tests: every file in tests/kernels/ (one per kernel family), each run on every ISA.
+file(GLOB kernel_test_sources CONFIGURE_DEPENDS kernels/*_test.cpp)
+if(kernel_test_sources)
+  wam_test(kernels_test
+    SOURCES ${kernel_test_sources}
+    LIBS wam_kernels wam_engine)
+endif()
+
+wam_test(graph_test
+  SOURCES graph/ir_test.cpp graph/dump_test.cpp graph/builders/fastwam_test.cpp
+  LIBS wam_importer)
+
+wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
+
+wam_test(graph_passes_test
+  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp
+  LIBS wam_runtime)
+
+wam_test(memory_plan_test SOURCES graph/passes/memory_plan_test.cpp LIBS wam_graph)
+
+wam_test(runtime_test
+  SOURCES runtime/schedule_test.cpp runtime/call_io_test.cpp
+  LIBS wam_runtime)
+
+# The `wam` binary end to end; the test runs the real executable.
+wam_test(tools_test
+  SOURCES tools/cli_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+add_dependencies(tools_test wam)
+target_compile_definitions(tools_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
+# The committed goldens must be what PyTorch computes today: regenerate them (Debian python3-torch) from
+# freshly synthesized exports and compare. Needs /usr/bin/python3 with torch; scripts/test installs it.
+add_test(NAME goldens_reproducible
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/check_goldens.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR}/tests/reference/goldens)
+set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)

@@ -1,5 +1,6 @@
 #include <chrono>
 #include <iostream>
+#include <set>
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
@@ -33,7 +34,12 @@ Command add_run_command(CLI::App& app) {
     TensorMap given;
     if (!a->inputs.empty()) {
       const SafetensorsFile file = SafetensorsFile::open(a->inputs);
-      for (const auto& e : file.entries()) given[e.name] = file.tensor(e.name);
+      // A previous run's output file holds its inputs and its outputs; docs/run-io.md promises that
+      // `--inputs OUT.safetensors` reproduces the run, so the outputs are skipped (they were rejected as
+      // unknown inputs before). Any other unknown name is still an error (complete_inputs).
+      const std::set<std::string> outputs = {"action", "action_normalized", "preview", "budget"};
+      for (const auto& e : file.entries())
+        if (!outputs.count(e.name)) given[e.name] = file.tensor(e.name);
     }
     TensorMap generated;
     const CallInputs inputs = with_context(a->inputs.empty() ? "inputs" : a->inputs,

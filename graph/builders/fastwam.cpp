@@ -38,12 +38,9 @@ void build_prologue(Graph& g, const ModelConfig& c, const LoraMap& lora) {
   ValueId proprio = b.linear("proprio_encoder", b.op(Op::Reshape, "state:row", {state}, Attrs().set("shape", Shape{1, c.proprio_dim})), vc.text_dim);
   const ValueId ctx = b.op(Op::Concat, "context", {text, proprio}, Attrs().set("axis", 0));
 
-  const ValueId action_ctx = b.text_mlp(kAction + ".text_embedding", ctx, ac.hidden_dim);
-  for (int64_t n = 0; n < ac.num_layers; ++n) {
-    auto [k, v] = cross_kv(b, layer(kAction, n), ac, action_ctx);
-    g.add_output("action." + std::to_string(n) + ".cross_k", k);
-    g.add_output("action." + std::to_string(n) + ".cross_v", v);
-  }
+  // The action expert's embedded context; its cross-attention K/V are computed in the step, as upstream
+  // does, and hoisted into the prologue by the compiler (graph/passes/hoisting.cpp).
+  g.add_output("action_context", b.text_mlp(kAction + ".text_embedding", ctx, ac.hidden_dim));
 
   // Video prefix at t = 0.
   const ValueId video_ctx = b.text_mlp(kVideo + ".text_embedding", ctx, vc.hidden_dim);
@@ -98,7 +95,7 @@ void build_step(Graph& g, const ModelConfig& c, const FastWamOptions& o) {
   const TimeConditioning time = time_conditioning(b, kAction, ac, temb);
 
   const int64_t nv = c.video_tokens();
-  const int64_t nc = c.context_tokens();
+  const ValueId context = g.add_input("action_context", DType::F32, {c.context_tokens(), ac.hidden_dim});
   ValueId x = b.linear(kAction + ".action_encoder", x_in, ac.hidden_dim);
   WanBlockInputs in;
   in.time_projection = time.projection;
@@ -108,8 +105,7 @@ void build_step(Graph& g, const ModelConfig& c, const FastWamOptions& o) {
     const std::string id = std::to_string(n);
     in.prefix_k = g.add_input("video." + id + ".k", DType::F32, {nv, ac.attn_dim()});
     in.prefix_v = g.add_input("video." + id + ".v", DType::F32, {nv, ac.attn_dim()});
-    in.cross_k = g.add_input("action." + id + ".cross_k", DType::F32, {nc, ac.attn_dim()});
-    in.cross_v = g.add_input("action." + id + ".cross_v", DType::F32, {nc, ac.attn_dim()});
+    std::tie(in.cross_k, in.cross_v) = cross_kv(b, layer(kAction, n), ac, context);
     x = wan_block(b, layer(kAction, n), ac, x, in).x;
   }
   g.add_output("hidden", x);

@@ -1,6 +1,7 @@
-// Graph builder of the fastwam family (docs/fastwam.md): the per-call prologue (context embedding, video
-// prefix pass and its per-layer K/V, the action expert's cross-attention K/V), the denoiser step
-// u(x_t, t, r; c) of the action expert, and the risk-benefit scheduler.
+// Graph builder of the fastwam family (docs/fastwam.md): the per-call prologue (context embedding, the video
+// prefix pass and its per-layer K/V), the denoiser step u(x_t, t, r; c) of the action expert (which, as
+// upstream's, computes its cross-attention K/V from the embedded context; the compiler hoists them), and the
+// risk-benefit scheduler. The graphs say what the model computes, not how to compute it fast.
 #pragma once
 
 #include "graph/builders/blocks.h"

@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "engine/reference_executor.h"
+#include "graph/passes/hoisting.h"
 #include "importer/export.h"
 #include "importer/safetensors.h"
 #include "importer/synth.h"
@@ -50,18 +51,38 @@ class GoldenTest : public ::testing::TestWithParam<std::string> {
   CallInputs inputs_;
 };
 
+// The prologue's video K/V, and the action expert's cross-attention K/V, which the step computes from the
+// embedded context and the compiler hoists into the prologue: checked after hoisting, against PyTorch.
 TEST_P(GoldenTest, PrologueMatchesPyTorch) {
+  ModelGraphs graphs = model_->student_graphs();
+  TensorMap weights = model_->weights;
+  PassContext ctx;
+  ctx.weights = &weights;
+  ctx.evaluate = [](const Graph& g, const TensorMap& w, const TensorMap& in) { return run_reference(g, w, in); };
+  const Graph step = graphs.step;
+  run_hoisting(graphs.prologue, graphs.step, ctx);
   const ReferenceRunner runner(*model_);
-  const TensorMap out = runner.prologue(inputs_);
+  const TensorMap unhoisted = runner.prologue(inputs_);
+  const TensorMap out = run_reference(graphs.prologue, weights,
+                                      {{"text", inputs_.text}, {"context_mask", unhoisted.at("context_mask")},
+                                       {"state", g("input.state_normalized")}, {"obs_latent", inputs_.obs_latent}});
   const std::vector<int> layers = nlohmann::json::parse(golden_->metadata().at("prologue_layers")).get<std::vector<int>>();
   ASSERT_FALSE(layers.empty());
   for (int n : layers) {
     const std::string id = std::to_string(n);
-    for (const std::string& name : {"video." + id + ".k", "video." + id + ".v", "action." + id + ".cross_k", "action." + id + ".cross_v"})
+    for (const std::string& name : {"video." + id + ".k", "video." + id + ".v"}) {
       EXPECT_TRUE(all_close(out.at(name), g("prologue." + name), kAtol, kRtol)) << name;
+      EXPECT_TRUE(all_close(unhoisted.at(name), g("prologue." + name), kAtol, kRtol)) << name;
+    }
+    // The values the layer's cross-attention reads as keys and values.
+    const ValueId attention = step.find("mixtures.action.blocks." + id + ".cross_attn:attention");
+    ASSERT_GE(attention, 0);
+    const Node& node = step.nodes()[step.value(attention).producer];
+    EXPECT_TRUE(all_close(out.at(step.value(node.inputs[1]).name), g("prologue.action." + id + ".cross_k"), kAtol, kRtol)) << n;
+    EXPECT_TRUE(all_close(out.at(step.value(node.inputs[2]).name), g("prologue.action." + id + ".cross_v"), kAtol, kRtol)) << n;
   }
-  EXPECT_TRUE(all_close(out.at("video_head"), g("prologue.video_head"), kAtol, kRtol));
-  const Tensor& mask = out.at("context_mask");
+  EXPECT_TRUE(all_close(unhoisted.at("video_head"), g("prologue.video_head"), kAtol, kRtol));
+  const Tensor& mask = unhoisted.at("context_mask");
   const Tensor golden_mask = g("input.context_mask");
   ASSERT_EQ(mask.shape(), golden_mask.shape());
   for (int64_t i = 0; i < mask.numel(); ++i) EXPECT_EQ(mask.data_as<uint8_t>()[i], golden_mask.data_as<uint8_t>()[i]) << i;

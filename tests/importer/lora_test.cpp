@@ -449,7 +449,7 @@ TEST_F(LoraTest, ConfigFieldErrorsNameTheField) {
   EXPECT_THAT(error(R"({"peft_type": "LORA", "r": 4, "lora_alpha": 8, "use_dora": true)" + tm + "}"),
               HasSubstr(label + ": use_dora: DoRA"));
   EXPECT_THAT(error("[1, 2]"), HasSubstr(label + ": expected a JSON object"));
-  EXPECT_THAT(error("{"), HasSubstr(label + ": invalid JSON"));
+  EXPECT_THAT(error("{"), HasSubstr(label + ": not valid JSON"));
 }
 
 TEST_F(LoraTest, ConfigDefaultsAndUnknownFields) {

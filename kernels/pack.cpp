@@ -1,0 +1,37 @@
+// Weight packing (the layout comment of kernels/kernels.h): a Linear weight W [n, k] becomes panels of 16 output
+// columns, F32 [panel][k][16] or BF16 [panel][k/2][16][2] (k pairs interleaved, VNNI), zero-padded past n and k.
+// Runs once at convert time, so it is written for clarity: one output element per step, in output order.
+#include "base/dtype.h"
+#include "kernels/kernels.h"
+
+namespace wam::kernels {
+
+int64_t panel_count(int64_t n) { return (n + kPanel - 1) / kPanel; }
+
+size_t packed_f32_elements(int64_t n, int64_t k) { return static_cast<size_t>(panel_count(n) * k * kPanel); }
+
+size_t packed_bf16_elements(int64_t n, int64_t k) {
+  return static_cast<size_t>(panel_count(n) * ((k + 1) / 2) * kPanel * 2);
+}
+
+void pack_f32(const float* w, int64_t n, int64_t k, float* out) {
+  for (int64_t panel = 0; panel < panel_count(n); ++panel)
+    for (int64_t kk = 0; kk < k; ++kk)
+      for (int64_t j = 0; j < kPanel; ++j) {
+        const int64_t col = panel * kPanel + j;
+        *out++ = col < n ? w[col * k + kk] : 0.0f;
+      }
+}
+
+void pack_bf16(const float* w, int64_t n, int64_t k, uint16_t* out) {
+  const int64_t pairs = (k + 1) / 2;
+  for (int64_t panel = 0; panel < panel_count(n); ++panel)
+    for (int64_t pair = 0; pair < pairs; ++pair)
+      for (int64_t j = 0; j < kPanel; ++j)
+        for (int64_t half = 0; half < 2; ++half) {
+          const int64_t col = panel * kPanel + j, kk = 2 * pair + half;
+          *out++ = col < n && kk < k ? f32_to_bf16(w[col * k + kk]) : uint16_t{0};
+        }
+}
+
+}  // namespace wam::kernels

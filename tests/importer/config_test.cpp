@@ -1,0 +1,407 @@
+#include "importer/config.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "base/error.h"
+#include "importer/synth.h"
+#include "tests/test_util.h"
+
+namespace wam {
+namespace {
+
+using nlohmann::json;
+using ::testing::AllOf;
+using ::testing::HasSubstr;
+using ::testing::StartsWith;
+
+// Every field of two configs, one EXPECT each, so a mismatch names the field.
+void expect_same(const ModelConfig& a, const ModelConfig& b) {
+  EXPECT_EQ(a.family, b.family);
+  auto expert = [](const ExpertConfig& x, const ExpertConfig& y, const char* which) {
+    SCOPED_TRACE(which);
+    EXPECT_EQ(x.hidden_dim, y.hidden_dim);
+    EXPECT_EQ(x.ffn_dim, y.ffn_dim);
+    EXPECT_EQ(x.num_heads, y.num_heads);
+    EXPECT_EQ(x.head_dim, y.head_dim);
+    EXPECT_EQ(x.num_layers, y.num_layers);
+    EXPECT_EQ(x.text_dim, y.text_dim);
+    EXPECT_EQ(x.freq_dim, y.freq_dim);
+    EXPECT_EQ(x.eps, y.eps);
+  };
+  expert(a.video, b.video, "video");
+  expert(a.action, b.action, "action");
+  EXPECT_EQ(a.video.in_dim, b.video.in_dim);
+  EXPECT_EQ(a.video.out_dim, b.video.out_dim);
+  EXPECT_EQ(a.video.patch_size, b.video.patch_size);
+  EXPECT_EQ(a.action.action_dim, b.action.action_dim);
+  EXPECT_EQ(a.action.horizon, b.action.horizon);
+  EXPECT_EQ(a.text_len, b.text_len);
+  EXPECT_EQ(a.proprio_dim, b.proprio_dim);
+  EXPECT_EQ(a.latent_h, b.latent_h);
+  EXPECT_EQ(a.latent_w, b.latent_w);
+  EXPECT_EQ(a.shift, b.shift);
+  EXPECT_EQ(a.budgets, b.budgets);
+  EXPECT_EQ(a.interval_gate, b.interval_gate);
+  EXPECT_EQ(a.scheduler.width, b.scheduler.width);
+  EXPECT_EQ(a.scheduler.layers, b.scheduler.layers);
+  EXPECT_EQ(a.scheduler.heads, b.scheduler.heads);
+  EXPECT_EQ(a.scheduler.ffn, b.scheduler.ffn);
+  EXPECT_EQ(a.scheduler.modalities, b.scheduler.modalities);
+  ASSERT_EQ(a.thresholds.size(), b.thresholds.size());
+  for (const auto& [m, t] : a.thresholds) {
+    SCOPED_TRACE("thresholds." + m);
+    ASSERT_TRUE(b.thresholds.count(m));
+    EXPECT_EQ(t.easy, b.thresholds.at(m).easy);
+    EXPECT_EQ(t.hard, b.thresholds.at(m).hard);
+  }
+}
+
+class ConfigTest : public ::testing::Test {
+ protected:
+  // The tiny preset as config.json, mutable field by field.
+  json base_ = json::parse(config_to_json(preset_config("tiny")));
+
+  ModelConfig parse(const json& j) { return parse_config(j.dump(2)); }
+
+  std::string error_of_text(const std::string& text, const std::string& label = "config.json") {
+    try {
+      parse_config(text, label);
+    } catch (const Error& e) {
+      return e.what();
+    } catch (const std::exception& e) {
+      ADD_FAILURE() << "parse_config threw a non-wam::Error: " << e.what();
+      return "";
+    }
+    ADD_FAILURE() << "parse_config accepted: " << text;
+    return "";
+  }
+  // The error for base_ changed by `mutate`.
+  std::string error_of(const std::function<void(json&)>& mutate) {
+    json j = base_;
+    mutate(j);
+    return error_of_text(j.dump(2));
+  }
+};
+
+// Each rejection must read "config.json: <field path>: <what was expected>, got <value>".
+#define EXPECT_REJECTED(mutation, message) \
+  EXPECT_THAT(error_of([&](json& j) { mutation; }), AllOf(StartsWith("config.json: "), HasSubstr(message)))
+
+// --- accepted configs ------------------------------------------------------------------------------------
+
+TEST_F(ConfigTest, TinyPresetRoundTrips) {
+  const ModelConfig tiny = preset_config("tiny");
+  const ModelConfig parsed = parse_config(config_to_json(tiny));
+  expect_same(parsed, tiny);
+  EXPECT_EQ(json::parse(config_to_json(parsed)), base_);
+}
+
+TEST_F(ConfigTest, EveryPresetRoundTrips) {
+  for (const std::string& preset : synth_presets()) {
+    SCOPED_TRACE(preset);
+    const ModelConfig c = preset_config(preset);
+    expect_same(parse_config(config_to_json(c)), c);
+  }
+}
+
+TEST_F(ConfigTest, EveryFieldLandsInItsOwnMember) {
+  // Distinct values everywhere, so a field read into the wrong member shows.
+  json& v = base_["video"];
+  v["hidden_dim"] = 40, v["ffn_dim"] = 88, v["num_heads"] = 3, v["head_dim"] = 10, v["num_layers"] = 5;
+  v["text_dim"] = 24, v["freq_dim"] = 18, v["eps"] = 1e-5, v["in_dim"] = 7, v["out_dim"] = 9;
+  v["patch_size"] = {1, 3, 1};
+  json& a = base_["action"];
+  a["hidden_dim"] = 28, a["ffn_dim"] = 56, a["num_heads"] = 3, a["head_dim"] = 10, a["num_layers"] = 5;
+  a["text_dim"] = 24, a["freq_dim"] = 22, a["eps"] = 3e-6, a["action_dim"] = 11, a["horizon"] = 13;
+  base_["context"] = {{"text_len", 17}, {"proprio_dim", 19}};
+  base_["observation"] = {{"latent_h", 6}, {"latent_w", 5}};
+  base_["schedule"]["shift"] = 2.5;
+  base_["budgets"] = {2, 4, 8, 64};
+  base_["interval"]["gate"] = 0.25;
+  base_["scheduler"] = {{"width", 24}, {"layers", 3}, {"heads", 6}, {"ffn", 40}, {"modalities", {"action", "state"}}};
+  base_["thresholds"] = {{"action", {{"easy", 0.1}, {"hard", 0.9}}}, {"state", {{"easy", 0.0}, {"hard", 1.0}}}};
+
+  const ModelConfig c = parse(base_);
+  EXPECT_EQ(c.family, "fastwam");
+  EXPECT_EQ(c.video.hidden_dim, 40);
+  EXPECT_EQ(c.video.ffn_dim, 88);
+  EXPECT_EQ(c.video.num_heads, 3);
+  EXPECT_EQ(c.video.head_dim, 10);
+  EXPECT_EQ(c.video.num_layers, 5);
+  EXPECT_EQ(c.video.text_dim, 24);
+  EXPECT_EQ(c.video.freq_dim, 18);
+  EXPECT_EQ(c.video.eps, 1e-5);
+  EXPECT_EQ(c.video.in_dim, 7);
+  EXPECT_EQ(c.video.out_dim, 9);
+  EXPECT_EQ(c.video.patch_size, (std::array<int64_t, 3>{1, 3, 1}));
+  EXPECT_EQ(c.action.hidden_dim, 28);
+  EXPECT_EQ(c.action.ffn_dim, 56);
+  EXPECT_EQ(c.action.num_heads, 3);
+  EXPECT_EQ(c.action.head_dim, 10);
+  EXPECT_EQ(c.action.num_layers, 5);
+  EXPECT_EQ(c.action.text_dim, 24);
+  EXPECT_EQ(c.action.freq_dim, 22);
+  EXPECT_EQ(c.action.eps, 3e-6);
+  EXPECT_EQ(c.action.action_dim, 11);
+  EXPECT_EQ(c.action.horizon, 13);
+  EXPECT_EQ(c.text_len, 17);
+  EXPECT_EQ(c.proprio_dim, 19);
+  EXPECT_EQ(c.latent_h, 6);
+  EXPECT_EQ(c.latent_w, 5);
+  EXPECT_EQ(c.shift, 2.5);
+  EXPECT_EQ(c.budgets, (std::vector<int>{2, 4, 8, 64}));
+  EXPECT_EQ(c.interval_gate, 0.25);
+  EXPECT_EQ(c.scheduler.width, 24);
+  EXPECT_EQ(c.scheduler.layers, 3);
+  EXPECT_EQ(c.scheduler.heads, 6);
+  EXPECT_EQ(c.scheduler.ffn, 40);
+  EXPECT_EQ(c.scheduler.modalities, (std::vector<std::string>{"action", "state"}));
+  ASSERT_EQ(c.thresholds.size(), 2u);
+  EXPECT_EQ(c.thresholds.at("action").easy, 0.1);
+  EXPECT_EQ(c.thresholds.at("action").hard, 0.9);
+  EXPECT_EQ(c.thresholds.at("state").easy, 0.0);
+  EXPECT_EQ(c.thresholds.at("state").hard, 1.0);
+
+  // And back: config_to_json writes the same document, which parses to the same config.
+  EXPECT_EQ(json::parse(config_to_json(c)), base_);
+  expect_same(parse_config(config_to_json(c)), c);
+}
+
+TEST_F(ConfigTest, BudgetsDefaultToOneThroughTen) {
+  base_.erase("budgets");
+  EXPECT_EQ(parse(base_).budgets, (std::vector<int>{1, 2, 3, 4, 5, 6, 7, 8, 9, 10}));
+}
+
+TEST_F(ConfigTest, AcceptsBoundaryValuesAndSynthRecord) {
+  base_["budgets"] = {1, 64};
+  base_["interval"]["gate"] = 0.0;
+  base_["thresholds"]["action"] = {{"easy", 0.0}, {"hard", 1.0}};
+  base_["video"]["eps"] = 1.0;
+  base_["synth"] = {{"preset", "tiny"}, {"seed", 3}};  // written by wam synth, informational
+  const ModelConfig c = parse(base_);
+  EXPECT_EQ(c.budgets, (std::vector<int>{1, 64}));
+  EXPECT_EQ(c.interval_gate, 0.0);
+  EXPECT_EQ(c.thresholds.at("action").hard, 1.0);
+  base_["interval"]["gate"] = 1;  // an integer is a number
+  EXPECT_EQ(parse(base_).interval_gate, 1.0);
+}
+
+TEST_F(ConfigTest, ReadConfigNamesThePath) {
+  testing::TempDir dir;
+  const auto path = dir / "config.json";
+  std::ofstream(path) << base_.dump();
+  expect_same(read_config(path), preset_config("tiny"));
+  std::ofstream(path) << R"({"format": 3})";
+  try {
+    read_config(path);
+    ADD_FAILURE() << "read_config accepted a bad file";
+  } catch (const Error& e) {
+    EXPECT_THAT(std::string(e.what()), StartsWith(path.string() + ": format: expected a string, got 3"));
+  }
+  try {
+    read_config(dir / "absent.json");
+    ADD_FAILURE() << "read_config opened a missing file";
+  } catch (const Error& e) {
+    EXPECT_THAT(std::string(e.what()), StartsWith((dir / "absent.json").string() + ": cannot open"));
+  }
+}
+
+// --- rejections ------------------------------------------------------------------------------------------
+
+TEST_F(ConfigTest, RejectsNonPositiveIntegers) {
+  EXPECT_REJECTED(j["action"]["num_heads"] = -3, "config.json: action.num_heads: expected a positive integer, got -3");
+  EXPECT_REJECTED(j["video"]["hidden_dim"] = 0, "video.hidden_dim: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["video"]["ffn_dim"] = -1, "video.ffn_dim: expected a positive integer, got -1");
+  EXPECT_REJECTED(j["action"]["horizon"] = 0, "action.horizon: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["action"]["action_dim"] = -14, "action.action_dim: expected a positive integer, got -14");
+  EXPECT_REJECTED(j["video"]["in_dim"] = 0, "video.in_dim: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["video"]["out_dim"] = 0, "video.out_dim: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["context"]["text_len"] = 0, "context.text_len: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["context"]["proprio_dim"] = -2, "context.proprio_dim: expected a positive integer, got -2");
+  EXPECT_REJECTED(j["observation"]["latent_h"] = 0, "observation.latent_h: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["scheduler"]["layers"] = 0, "scheduler.layers: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["scheduler"]["ffn"] = -32, "scheduler.ffn: expected a positive integer, got -32");
+  EXPECT_REJECTED(j["scheduler"]["heads"] = 0, "scheduler.heads: expected a positive integer, got 0");
+  // Beyond int64: must not wrap around into a "valid" number.
+  EXPECT_REJECTED(j["video"]["num_layers"] = uint64_t(1) << 63, "video.num_layers: expected a positive integer, got 9223372036854775808");
+}
+
+TEST_F(ConfigTest, RejectsWrongTypesForIntegers) {
+  EXPECT_REJECTED(j["video"]["hidden_dim"] = "48", R"(video.hidden_dim: expected a positive integer, got "48")");
+  EXPECT_REJECTED(j["video"]["ffn_dim"] = 96.5, "video.ffn_dim: expected a positive integer, got 96.5");
+  EXPECT_REJECTED(j["video"]["ffn_dim"] = 96.0, "video.ffn_dim: expected a positive integer, got 96.0");
+  EXPECT_REJECTED(j["action"]["horizon"] = true, "action.horizon: expected a positive integer, got true");
+  EXPECT_REJECTED(j["action"]["ffn_dim"] = nullptr, "action.ffn_dim: expected a positive integer, got null");
+  EXPECT_REJECTED(j["context"]["text_len"] = json::array({8}), "context.text_len: expected a positive integer, got [8]");
+}
+
+TEST_F(ConfigTest, RejectsOddHeadAndFreqDims) {
+  EXPECT_REJECTED((j["video"]["head_dim"] = 11, j["action"]["head_dim"] = 11),
+                  "video.head_dim: expected a positive even integer, got 11");
+  EXPECT_REJECTED(j["action"]["head_dim"] = 13, "action.head_dim: expected a positive even integer, got 13");
+  EXPECT_REJECTED(j["video"]["freq_dim"] = 15, "video.freq_dim: expected a positive even integer, got 15");
+  EXPECT_REJECTED(j["action"]["freq_dim"] = 17, "action.freq_dim: expected a positive even integer, got 17");
+  EXPECT_REJECTED((j["video"]["head_dim"] = 4, j["action"]["head_dim"] = 4), "video.head_dim: 3D RoPE needs at least 6, got 4");
+}
+
+TEST_F(ConfigTest, RejectsNonPositiveEps) {
+  EXPECT_REJECTED(j["video"]["eps"] = 0, "video.eps: expected a number in (0, 1], got 0");
+  EXPECT_REJECTED(j["action"]["eps"] = -1e-6, "action.eps: expected a number in (0, 1], got -1e-06");
+  EXPECT_REJECTED(j["action"]["eps"] = 2.0, "action.eps: expected a number in (0, 1], got 2.0");
+  EXPECT_REJECTED(j["video"]["eps"] = "1e-6", R"(video.eps: expected a number, got "1e-6")");
+  EXPECT_REJECTED(j["video"]["eps"] = false, "video.eps: expected a number, got false");
+}
+
+TEST_F(ConfigTest, RejectsBadPatchSize) {
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, 2}), "video.patch_size: expected 3 positive integers, got [1,2]");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, 2, 2, 1}),
+                  "video.patch_size: expected 3 positive integers, got [1,2,2,1]");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, 2.0, 2}),
+                  "video.patch_size: expected 3 positive integers, got [1,2.0,2]");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, "2", 2}),
+                  R"(video.patch_size: expected 3 positive integers, got [1,"2",2])");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, 0, 2}), "video.patch_size: expected 3 positive integers, got [1,0,2]");
+  EXPECT_REJECTED(j["video"]["patch_size"] = 2, "video.patch_size: expected 3 positive integers, got 2");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({2, 2, 2}),
+                  "video.patch_size: the first-frame prefix needs a temporal patch of 1, got 2");
+}
+
+TEST_F(ConfigTest, RejectsExpertMismatch) {
+  EXPECT_REJECTED(j["action"]["num_heads"] = 3,
+                  "action.num_heads: must equal video.num_heads (2) for joint attention, got 3");
+  EXPECT_REJECTED(j["action"]["head_dim"] = 14, "action.head_dim: must equal video.head_dim (12) for joint attention, got 14");
+  EXPECT_REJECTED(j["action"]["num_layers"] = 3,
+                  "action.num_layers: must equal video.num_layers (2) for joint attention, got 3");
+  EXPECT_REJECTED(j["video"]["text_dim"] = 64, "action.text_dim: must equal video.text_dim (64) for joint attention, got 32");
+}
+
+TEST_F(ConfigTest, RejectsLatentNotDivisibleByPatch) {
+  EXPECT_REJECTED(j["observation"]["latent_h"] = 5, "observation.latent_h: 5 is not divisible by the patch height 2");
+  EXPECT_REJECTED(j["observation"]["latent_w"] = 7, "observation.latent_w: 7 is not divisible by the patch width 2");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, 1, 4}),
+                  "observation.latent_w: 6 is not divisible by the patch width 4");
+}
+
+TEST_F(ConfigTest, RejectsBadShift) {
+  EXPECT_REJECTED(j["schedule"]["shift"] = 0, "schedule.shift: expected a number in (0, 1000], got 0");
+  EXPECT_REJECTED(j["schedule"]["shift"] = -5, "schedule.shift: expected a number in (0, 1000], got -5");
+  EXPECT_REJECTED(j["schedule"]["shift"] = "5", R"(schedule.shift: expected a number, got "5")");
+}
+
+TEST_F(ConfigTest, RejectsBadBudgets) {
+  EXPECT_REJECTED(j["budgets"] = json::array({3, 1, 2}), "budgets: expected distinct budgets in ascending order, got [3,1,2]");
+  EXPECT_REJECTED(j["budgets"] = json::array({1, 2, 2}), "budgets: expected distinct budgets in ascending order, got [1,2,2]");
+  EXPECT_REJECTED(j["budgets"] = json::array({0, 1}), "budgets: expected integers in 1..64, got 0");
+  EXPECT_REJECTED(j["budgets"] = json::array({1, 65}), "budgets: expected integers in 1..64, got 65");
+  EXPECT_REJECTED(j["budgets"] = json::array({-1}), "budgets: expected integers in 1..64, got -1");
+  EXPECT_REJECTED(j["budgets"] = json::array(), "budgets: expected a non-empty array of integers in 1..64, got []");
+  EXPECT_REJECTED(j["budgets"] = json::array({1, 2.5}), "budgets: expected integers in 1..64, got 2.5");
+  EXPECT_REJECTED(j["budgets"] = json::array({1, "2"}), R"(budgets: expected integers in 1..64, got "2")");
+  EXPECT_REJECTED(j["budgets"] = json::array({true}), "budgets: expected integers in 1..64, got true");
+  EXPECT_REJECTED(j["budgets"] = 10, "budgets: expected a non-empty array of integers in 1..64, got 10");
+  EXPECT_REJECTED(j["budgets"] = json::array({1, uint64_t(1) << 32 | 1}), "budgets: expected integers in 1..64, got 4294967297");
+}
+
+TEST_F(ConfigTest, RejectsGateOutsideUnitInterval) {
+  EXPECT_REJECTED(j["interval"]["gate"] = -0.1, "interval.gate: expected a number in [0, 1], got -0.1");
+  EXPECT_REJECTED(j["interval"]["gate"] = 1.5, "interval.gate: expected a number in [0, 1], got 1.5");
+  EXPECT_REJECTED(j["interval"]["gate"] = "0.5", R"(interval.gate: expected a number, got "0.5")");
+}
+
+TEST_F(ConfigTest, RejectsSchedulerWidthNotDivisibleByHeads) {
+  EXPECT_REJECTED(j["scheduler"]["heads"] = 3, "scheduler.heads: 3 does not divide scheduler.width 16");
+  EXPECT_REJECTED((j["scheduler"]["width"] = 18, j["scheduler"]["heads"] = 4),
+                  "scheduler.heads: 4 does not divide scheduler.width 18");
+}
+
+TEST_F(ConfigTest, RejectsBadModalities) {
+  EXPECT_REJECTED(j["scheduler"]["modalities"] = json::array({"action", "action"}),
+                  R"(scheduler.modalities: "action" listed twice)");
+  EXPECT_REJECTED(j["scheduler"]["modalities"] = json::array(),
+                  "scheduler.modalities: expected a non-empty array of strings, got []");
+  EXPECT_REJECTED(j["scheduler"]["modalities"] = "action",
+                  R"(scheduler.modalities: expected a non-empty array of strings, got "action")");
+  EXPECT_REJECTED(j["scheduler"]["modalities"] = json::array({1}), "scheduler.modalities: expected strings, got 1");
+}
+
+TEST_F(ConfigTest, RejectsThresholdsForUnknownModality) {
+  EXPECT_REJECTED(j["thresholds"]["video"] = json({{"easy", 0.5}, {"hard", 0.7}}),
+                  "thresholds.video: not a modality in scheduler.modalities");
+}
+
+TEST_F(ConfigTest, RejectsMissingThresholdModality) {
+  EXPECT_REJECTED(j["scheduler"]["modalities"] = json::array({"action", "state"}), "thresholds.state: missing");
+  EXPECT_REJECTED(j["thresholds"].erase("action"), "thresholds.action: missing");
+  EXPECT_REJECTED(j["thresholds"]["action"].erase("hard"), "thresholds.action.hard: missing");
+  EXPECT_REJECTED(j["thresholds"]["action"] = 0.5, "thresholds.action: expected an object, got 0.5");
+}
+
+TEST_F(ConfigTest, RejectsThresholdsOutOfRange) {
+  EXPECT_REJECTED(j["thresholds"]["action"]["easy"] = 1.5, "thresholds.action.easy: expected a number in [0, 1], got 1.5");
+  EXPECT_REJECTED(j["thresholds"]["action"]["hard"] = -0.25,
+                  "thresholds.action.hard: expected a number in [0, 1], got -0.25");
+  EXPECT_REJECTED(j["thresholds"]["action"]["hard"] = "high", R"(thresholds.action.hard: expected a number, got "high")");
+}
+
+TEST_F(ConfigTest, RejectsUnknownFields) {
+  EXPECT_REJECTED(j["shfit"] = 5, "config.json: shfit: unknown field (expected one of: format, format_version, family");
+  EXPECT_REJECTED(j["schedule"]["shfit"] = 5, "schedule.shfit: unknown field (expected one of: shift)");
+  EXPECT_REJECTED(j["video"]["hiden_dim"] = 48, "video.hiden_dim: unknown field (expected one of: hidden_dim, ffn_dim");
+  EXPECT_REJECTED(j["action"]["patch_size"] = json::array({1, 2, 2}), "action.patch_size: unknown field");
+  EXPECT_REJECTED(j["context"]["text_length"] = 8, "context.text_length: unknown field");
+  EXPECT_REJECTED(j["observation"]["latent_d"] = 8, "observation.latent_d: unknown field");
+  EXPECT_REJECTED(j["interval"]["gates"] = 0.5, "interval.gates: unknown field (expected one of: gate)");
+  EXPECT_REJECTED(j["scheduler"]["depth"] = 4, "scheduler.depth: unknown field");
+  EXPECT_REJECTED(j["thresholds"]["action"]["esay"] = 0.5, "thresholds.action.esay: unknown field (expected one of: easy, hard)");
+}
+
+TEST_F(ConfigTest, RejectsMissingFields) {
+  EXPECT_REJECTED(j["video"].erase("hidden_dim"), "video.hidden_dim: missing");
+  EXPECT_REJECTED(j["action"].erase("horizon"), "action.horizon: missing");
+  EXPECT_REJECTED(j["video"].erase("patch_size"), "video.patch_size: missing");
+  EXPECT_REJECTED(j["schedule"].erase("shift"), "schedule.shift: missing");
+  EXPECT_REJECTED(j["scheduler"].erase("modalities"), "scheduler.modalities: missing");
+  EXPECT_REJECTED(j.erase("interval"), "interval: missing");
+  EXPECT_REJECTED(j.erase("thresholds"), "thresholds: missing");
+  EXPECT_REJECTED(j.erase("format"), "format: missing");
+  EXPECT_REJECTED(j.erase("family"), "family: missing");
+  EXPECT_REJECTED(j.erase("observation"), "observation: missing");
+}
+
+TEST_F(ConfigTest, RejectsNestedNonObjects) {
+  EXPECT_REJECTED(j["video"] = json::array(), "video: expected an object, got []");
+  EXPECT_REJECTED(j["schedule"] = 5, "schedule: expected an object, got 5");
+}
+
+TEST_F(ConfigTest, RejectsWrongFormatVersionOrFamily) {
+  EXPECT_REJECTED(j["format"] = "anystep-wam", R"(config.json: format: expected "anystep-wam-export", got "anystep-wam")");
+  EXPECT_REJECTED(j["format"] = 1, "format: expected a string, got 1");
+  EXPECT_REJECTED(j["format_version"] = 2, "format_version: this engine reads version 1, got 2");
+  EXPECT_REJECTED(j["format_version"] = 0, "format_version: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["format_version"] = "1", R"(format_version: expected a positive integer, got "1")");
+  EXPECT_REJECTED(j["family"] = "wan",
+                  R"(family: expected "fastwam" (the only family built so far), got "wan")");
+}
+
+TEST_F(ConfigTest, RejectsInvalidJson) {
+  EXPECT_THAT(error_of_text("{\"format\": "), StartsWith("config.json: not valid JSON ("));
+  EXPECT_THAT(error_of_text("", "my/config.json"), StartsWith("my/config.json: not valid JSON ("));
+  // A number JSON can hold but a double cannot: nlohmann reports it as out_of_range, not parse_error.
+  EXPECT_THAT(error_of_text(R"({"format": 1e999})"), StartsWith("config.json: not valid JSON ("));
+}
+
+TEST_F(ConfigTest, RejectsJsonThatIsNotAnObject) {
+  EXPECT_EQ(error_of_text("[]"), "config.json: expected an object, got []");
+  EXPECT_EQ(error_of_text("42"), "config.json: expected an object, got 42");
+  EXPECT_EQ(error_of_text("null"), "config.json: expected an object, got null");
+}
+
+}  // namespace
+}  // namespace wam

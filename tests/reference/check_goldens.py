@@ -1,0 +1,60 @@
+#!/usr/bin/python3
+"""Regenerates the goldens into a temporary directory and checks they equal the committed ones.
+
+Usage: check_goldens.py WAM_BINARY GOLDEN_DIR
+
+For each committed golden file it synthesizes the export the file names in its metadata (`export`,
+`export_seed`) with WAM_BINARY, reruns make_goldens.py with the same input seed, and compares: the same tensor
+names, dtypes, shapes and metadata, and values equal within 1e-7 + 1e-6 |b| (float64 PyTorch may differ in the
+last bits between BLAS builds; anything larger means the goldens are stale: run scripts/make-goldens).
+"""
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import safetensors_io  # noqa: E402
+
+
+def main():
+    wam, golden_dir = sys.argv[1], sys.argv[2]
+    here = os.path.dirname(os.path.abspath(__file__))
+    files = sorted(f for f in os.listdir(golden_dir) if f.endswith(".safetensors"))
+    if not files:
+        sys.exit(f"{golden_dir}: no golden files")
+    failures = []
+    for name in files:
+        committed, meta = safetensors_io.read(os.path.join(golden_dir, name))
+        with tempfile.TemporaryDirectory() as tmp:
+            export = os.path.join(tmp, "export")
+            subprocess.run([wam, "synth", "--preset", meta["export"], "--seed", meta["export_seed"], "-o", export],
+                           check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            fresh_path = os.path.join(tmp, name)
+            subprocess.run([sys.executable, os.path.join(here, "make_goldens.py"), export, fresh_path,
+                            "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
+            fresh, fresh_meta = safetensors_io.read(fresh_path)
+        if fresh_meta != meta:
+            failures.append(f"{name}: metadata differs")
+        if sorted(fresh) != sorted(committed):
+            failures.append(f"{name}: tensor names differ: {sorted(set(fresh) ^ set(committed))}")
+            continue
+        for key in committed:
+            a, b = fresh[key], committed[key]
+            if a.dtype != b.dtype or a.shape != b.shape:
+                failures.append(f"{name}: {key}: {a.dtype}{a.shape} vs committed {b.dtype}{b.shape}")
+            elif not np.all(np.abs(a.astype(np.float64) - b.astype(np.float64)) <= 1e-7 + 1e-6 * np.abs(b.astype(np.float64))):
+                worst = float(np.max(np.abs(a.astype(np.float64) - b.astype(np.float64))))
+                failures.append(f"{name}: {key}: regenerated values differ (max |diff| {worst:.3e})")
+        print(f"{name}: {len(committed)} tensors regenerated and compared")
+    if failures:
+        print("\n".join(failures), file=sys.stderr)
+        print("the goldens are stale: regenerate with scripts/make-goldens", file=sys.stderr)
+        sys.exit(1)
+    print("goldens reproducible")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,319 @@
+// The `wam` command line end to end: the real binary (WAM_CLI) is run with its output and exit code captured.
+// Every failure a user can cause must exit 1 with one line "wam: error: ..." on stderr naming what is wrong.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <sys/wait.h>
+#include <vector>
+
+#include "importer/safetensors.h"
+#include "tests/test_util.h"
+
+namespace wam {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+std::string quote(const std::string& s) {
+  std::string out = "'";
+  for (char ch : s) out += ch == '\'' ? std::string("'\\''") : std::string(1, ch);
+  return out + "'";
+}
+
+std::string read_file(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+struct Result {
+  int code = -1;
+  std::string out, err;
+};
+
+std::ostream& operator<<(std::ostream& os, const Result& r) {
+  return os << "exit " << r.code << "\n--- stdout\n" << r.out << "--- stderr\n" << r.err;
+}
+
+class Cli : public ::testing::Test {
+ protected:
+  // Runs `wam ARGS...` (each argument quoted) with stdout and stderr captured.
+  Result wam(const std::vector<std::string>& args) {
+    std::string command = quote(WAM_CLI);
+    for (const std::string& a : args) command.append(" ").append(quote(a));
+    const fs::path out = tmp / "stdout.txt", err = tmp / "stderr.txt";
+    command.append(" >").append(quote(out.string())).append(" 2>").append(quote(err.string())).append(" </dev/null");
+    const int status = std::system(command.c_str());
+    Result r;
+    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + (WIFSIGNALED(status) ? WTERMSIG(status) : 0);
+    r.out = read_file(out);
+    r.err = read_file(err);
+    return r;
+  }
+
+  // Exit 1, nothing on stdout, exactly one line on stderr starting "wam: error: " and containing `parts`.
+  ::testing::AssertionResult fails_with(const std::vector<std::string>& args, const std::vector<std::string>& parts) {
+    const Result r = wam(args);
+    if (r.code != 1) return ::testing::AssertionFailure() << "expected exit 1\n" << r;
+    if (!r.out.empty()) return ::testing::AssertionFailure() << "expected no stdout\n" << r;
+    if (r.err.rfind("wam: error: ", 0) != 0) return ::testing::AssertionFailure() << "stderr does not start with 'wam: error: '\n" << r;
+    if (r.err.find('\n') != r.err.size() - 1) return ::testing::AssertionFailure() << "stderr is not exactly one line\n" << r;
+    for (const std::string& p : parts)
+      if (r.err.find(p) == std::string::npos) return ::testing::AssertionFailure() << "stderr lacks '" << p << "'\n" << r;
+    return ::testing::AssertionSuccess();
+  }
+
+  // A synthesized tiny export, made once per test.
+  const fs::path& model() {
+    if (model_.empty()) {
+      model_ = tmp / "model";
+      const Result r = wam({"synth", "--preset", "tiny", "-o", model_.string()});
+      EXPECT_EQ(r.code, 0) << r;
+      EXPECT_NE(r.out.find("wrote fastwam preset tiny to " + model_.string()), std::string::npos) << r;
+    }
+    return model_;
+  }
+
+  testing::TempDir tmp;
+  fs::path model_;
+};
+
+TEST_F(Cli, SynthThenInspectJson) {
+  const Result r = wam({"inspect", model().string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  const json j = json::parse(r.out);
+  EXPECT_EQ(j["kind"], "export");
+  EXPECT_EQ(j["family"], "fastwam");
+  EXPECT_EQ(j["path"], model().string());
+  EXPECT_EQ(j["lora"]["applied"], 23);  // 2 layers x (4 self + 4 cross + 2 ffn) + time_embedding.{0,2} + time_projection.1
+  EXPECT_EQ(j["lora"]["expected"], 23);
+  EXPECT_EQ(j["lora"]["rank"], 4);
+  EXPECT_GT(j["parameters"]["action"].get<int64_t>(), 0);
+  EXPECT_GT(j["parameters"]["video"].get<int64_t>(), 0);
+  EXPECT_GT(j["parameters"]["lora"].get<int64_t>(), 0);
+  EXPECT_GT(j["parameters"]["scheduler"].get<int64_t>(), 0);
+  int64_t parts = 0;
+  for (const auto& [name, count] : j["parameters"].items())
+    if (name != "total") parts += count.get<int64_t>();
+  EXPECT_EQ(j["parameters"]["total"].get<int64_t>(), parts);
+  EXPECT_EQ(j["budgets"], json::parse("[1, 2, 3, 4, 5, 6, 7, 8, 9, 10]"));
+  for (const char* g : {"prologue", "step", "scheduler"}) EXPECT_GT(j["graphs"][g]["nodes"].get<int64_t>(), 0) << g;
+  EXPECT_EQ(j["graphs"]["step"]["outputs"], 2);
+  EXPECT_EQ(j["graphs"]["scheduler"]["outputs"], 2);
+}
+
+TEST_F(Cli, InspectTextAndSafetensorsFile) {
+  const Result r = wam({"inspect", model().string()});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.out.find("fastwam export"), std::string::npos) << r;
+  EXPECT_NE(r.out.find("23 of 23 target projections adapted"), std::string::npos) << r;
+  const Result f = wam({"inspect", (model() / "scheduler.safetensors").string(), "--json"});
+  ASSERT_EQ(f.code, 0) << f;
+  const json j = json::parse(f.out);
+  EXPECT_EQ(j["kind"], "safetensors");
+  EXPECT_GT(j["tensors"].size(), 0u);
+}
+
+TEST_F(Cli, InspectGraphText) {
+  const Result r = wam({"inspect", model().string(), "--graph", "step"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_EQ(r.out.rfind("graph step: ", 0), 0u) << r;
+  EXPECT_NE(r.out.find("  input    "), std::string::npos);
+  EXPECT_NE(r.out.find(" x F32[8, 14]"), std::string::npos) << r;
+  EXPECT_NE(r.out.find("  output   velocity = %"), std::string::npos);
+  EXPECT_NE(r.out.find("  output   hidden = %"), std::string::npos);
+  EXPECT_NE(r.out.find(":lora_add"), std::string::npos) << "the student step carries the adapters";
+  EXPECT_NE(r.out.find("interval_embedding"), std::string::npos);
+  const Result t = wam({"inspect", model().string(), "--graph", "teacher-step"});
+  ASSERT_EQ(t.code, 0) << t;
+  EXPECT_EQ(t.out.find(":lora_add"), std::string::npos);
+  EXPECT_EQ(t.out.find("interval_embedding"), std::string::npos);
+  EXPECT_TRUE(fails_with({"inspect", model().string(), "--graph", "bogus"}, {"--graph", "'bogus'"}));
+}
+
+TEST_F(Cli, InspectGraphDot) {
+  const Result r = wam({"inspect", model().string(), "--graph", "step", "--dot"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_EQ(r.out.rfind("digraph \"step\" {", 0), 0u) << r.out.substr(0, 200);
+  int depth = 0;
+  bool quoted = false, negative = false;
+  for (size_t i = 0; i < r.out.size(); ++i) {
+    const char ch = r.out[i];
+    if (quoted) {
+      if (ch == '\\') ++i;
+      else if (ch == '"') quoted = false;
+      continue;
+    }
+    if (ch == '"') quoted = true;
+    if (ch == '{') ++depth;
+    if (ch == '}') negative = negative || --depth < 0;
+  }
+  EXPECT_FALSE(quoted);
+  EXPECT_FALSE(negative);
+  EXPECT_EQ(depth, 0);
+  EXPECT_EQ(r.out.substr(r.out.size() - 2), "}\n");
+  // One box per node: as many as the text listing has node lines.
+  const Result text = wam({"inspect", model().string(), "--graph", "step"});
+  size_t boxes = 0, nodes = 0;
+  for (size_t at = r.out.find("shape=box"); at != std::string::npos; at = r.out.find("shape=box", at + 1)) ++boxes;
+  std::istringstream lines(text.out);
+  std::string line;
+  while (std::getline(lines, line)) nodes += line.rfind("  %", 0) == 0;
+  EXPECT_GT(nodes, 0u);
+  EXPECT_EQ(boxes, nodes);
+}
+
+TEST_F(Cli, RunWritesOutputsAndGeneratedInputs) {
+  const fs::path out = tmp / "out.safetensors";
+  const Result r = wam({"run", model().string(), "--policy", "fixed:4", "-o", out.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.out.find("budget 4: 4 denoiser evaluations"), std::string::npos) << r;
+  const SafetensorsFile f = SafetensorsFile::open(out);
+  for (const char* name : {"action", "action_normalized", "preview"}) {
+    ASSERT_TRUE(f.contains(name)) << name;
+    EXPECT_EQ(f.entry(name).dtype, DType::F32) << name;
+    EXPECT_EQ(f.entry(name).shape, (Shape{8, 14})) << name;
+    for (float v : f.tensor(name).to_f32()) ASSERT_TRUE(std::isfinite(v)) << name;
+  }
+  ASSERT_TRUE(f.contains("budget"));
+  EXPECT_EQ(f.entry("budget").dtype, DType::I32);
+  EXPECT_EQ(f.entry("budget").shape, (Shape{1}));
+  EXPECT_EQ(f.tensor("budget").data_as<int32_t>()[0], 4);
+  // The generated inputs, so that the run can be reproduced.
+  EXPECT_EQ(f.entry("noise").shape, (Shape{8, 14}));
+  EXPECT_EQ(f.entry("text").shape, (Shape{8, 32}));
+  EXPECT_EQ(f.entry("state").shape, (Shape{14}));
+  EXPECT_EQ(f.entry("obs_latent").shape, (Shape{8, 1, 4, 6}));
+  EXPECT_EQ(f.entries().size(), 8u);
+  EXPECT_EQ(f.metadata().at("policy"), "fixed:4");
+  EXPECT_EQ(f.metadata().at("seed"), "0");
+  // Budgets 1 and 4 differ; the preview is the same (it does not depend on the budget).
+  const fs::path one = tmp / "one.safetensors";
+  ASSERT_EQ(wam({"run", model().string(), "--policy", "fixed:1", "-o", one.string()}).code, 0);
+  const SafetensorsFile g = SafetensorsFile::open(one);
+  EXPECT_EQ(g.tensor("preview").to_f32(), f.tensor("preview").to_f32());
+  EXPECT_EQ(g.tensor("action_normalized").to_f32(), g.tensor("preview").to_f32());
+  EXPECT_NE(g.tensor("action_normalized").to_f32(), f.tensor("action_normalized").to_f32());
+}
+
+TEST_F(Cli, RunReproducesFromItsOwnOutput) {
+  const fs::path out = tmp / "out.safetensors", again = tmp / "again.safetensors";
+  ASSERT_EQ(wam({"run", model().string(), "--policy", "fixed:4", "--seed", "5", "-o", out.string()}).code, 0);
+  const Result r = wam({"run", model().string(), "--inputs", out.string(), "-o", again.string(), "--policy", "fixed:4"});
+  ASSERT_EQ(r.code, 0) << r;
+  const SafetensorsFile a = SafetensorsFile::open(out), b = SafetensorsFile::open(again);
+  for (const char* name : {"action", "action_normalized", "preview"}) {
+    const Tensor x = a.tensor(name), y = b.tensor(name);
+    ASSERT_EQ(x.nbytes(), y.nbytes()) << name;
+    EXPECT_EQ(std::memcmp(x.data(), y.data(), x.nbytes()), 0) << name << " differs";
+  }
+  // Nothing was generated the second time: every input came from the file.
+  EXPECT_FALSE(b.contains("noise"));
+  EXPECT_EQ(b.entries().size(), 4u);
+  // A different seed without --inputs gives a different action.
+  const fs::path other = tmp / "other.safetensors";
+  ASSERT_EQ(wam({"run", model().string(), "--policy", "fixed:4", "--seed", "6", "-o", other.string()}).code, 0);
+  EXPECT_NE(SafetensorsFile::open(other).tensor("action").to_f32(), a.tensor("action").to_f32());
+}
+
+TEST_F(Cli, RunJson) {
+  const fs::path out = tmp / "out.safetensors";
+  const Result r = wam({"run", model().string(), "--policy", "fixed:4", "-o", out.string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  const json j = json::parse(r.out);
+  EXPECT_EQ(j["evaluations"], 4);
+  EXPECT_EQ(j["budget"], 4);
+  EXPECT_EQ(j["policy"], "fixed:4");
+  EXPECT_EQ(j["executor"], "reference");
+  EXPECT_EQ(j["generated_inputs"], json::parse(R"(["noise", "obs_latent", "state", "text"])"));
+  const Result seven = wam({"run", model().string(), "--policy", "fixed:7", "-o", out.string(), "--json"});
+  ASSERT_EQ(seven.code, 0) << seven;
+  EXPECT_EQ(json::parse(seven.out)["evaluations"], 7);
+}
+
+// ---- errors ----
+
+TEST_F(Cli, InspectMissingPath) {
+  const std::string missing = (tmp / "nope").string();
+  EXPECT_TRUE(fails_with({"inspect", missing}, {missing, "no such file or directory"}));
+  EXPECT_TRUE(fails_with({"inspect", missing, "--json"}, {missing}));
+}
+
+TEST_F(Cli, InspectTruncatedSafetensors) {
+  const std::string bytes = read_file(model() / "scheduler.safetensors");
+  ASSERT_GT(bytes.size(), 100u);
+  const fs::path cut = tmp / "cut.safetensors";
+  std::ofstream(cut, std::ios::binary) << bytes.substr(0, bytes.size() - 17);
+  EXPECT_TRUE(fails_with({"inspect", cut.string()}, {cut.string()}));
+  EXPECT_TRUE(fails_with({"inspect", cut.string(), "--json"}, {cut.string()}));
+  const fs::path header = tmp / "header.safetensors";
+  std::ofstream(header, std::ios::binary) << bytes.substr(0, 5);
+  EXPECT_TRUE(fails_with({"inspect", header.string()}, {header.string()}));
+}
+
+TEST_F(Cli, InspectDirectoryWithoutConfig) {
+  const fs::path dir = tmp / "empty";
+  fs::create_directory(dir);
+  EXPECT_TRUE(fails_with({"inspect", dir.string()}, {(dir / "config.json").string(), "missing"}));
+  EXPECT_TRUE(fails_with({"inspect", dir.string(), "--graph", "step"}, {(dir / "config.json").string()}));
+  EXPECT_TRUE(fails_with({"run", dir.string(), "-o", (tmp / "o.safetensors").string()}, {(dir / "config.json").string()}));
+  EXPECT_FALSE(fs::exists(tmp / "o.safetensors"));
+}
+
+TEST_F(Cli, SynthRefusesANonEmptyDirectory) {
+  const fs::path dir = tmp / "full";
+  fs::create_directory(dir);
+  std::ofstream(dir / "keep.txt") << "precious";
+  EXPECT_TRUE(fails_with({"synth", "--preset", "tiny", "-o", dir.string()}, {dir.string(), "not an empty directory"}));
+  EXPECT_EQ(read_file(dir / "keep.txt"), "precious");
+  EXPECT_EQ(std::distance(fs::directory_iterator(dir), fs::directory_iterator{}), 1);
+  // Over an existing export too.
+  EXPECT_TRUE(fails_with({"synth", "--preset", "tiny", "-o", model().string()}, {model().string()}));
+}
+
+TEST_F(Cli, SynthBadOptions) {
+  EXPECT_TRUE(fails_with({"synth", "--preset", "huge", "-o", (tmp / "x").string()}, {"huge"}));
+  EXPECT_TRUE(fails_with({"synth", "--dtype", "f16", "-o", (tmp / "y").string()}, {"--dtype", "f16"}));
+}
+
+TEST_F(Cli, RunRejectsBadPolicies) {
+  const std::string out = (tmp / "out.safetensors").string();
+  EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "fixed:11", "-o", out}, {"--policy", "11", "not one of"}));
+  EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "bogus", "-o", out}, {"--policy", "'bogus'", "fixed:K"}));
+  EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "fixed:", "-o", out}, {"--policy", "'fixed:'"}));
+  EXPECT_FALSE(fs::exists(out));
+}
+
+TEST_F(Cli, RunRejectsMisshapenInputs) {
+  const fs::path inputs = tmp / "in.safetensors";
+  write_safetensors(inputs, {{"noise", Tensor::from_f32({3, 3}, std::vector<float>(9, 0.0f))}});
+  const std::string out = (tmp / "out.safetensors").string();
+  EXPECT_TRUE(fails_with({"run", model().string(), "--inputs", inputs.string(), "-o", out}, {inputs.string(), "'noise'", "[8, 14]", "[3, 3]"}));
+  write_safetensors(inputs, {{"nosie", Tensor::from_f32({8, 14}, std::vector<float>(8 * 14, 0.0f))}});
+  EXPECT_TRUE(fails_with({"run", model().string(), "--inputs", inputs.string(), "-o", out}, {inputs.string(), "'nosie'", "not an input"}));
+  const std::string missing = (tmp / "missing.safetensors").string();
+  EXPECT_TRUE(fails_with({"run", model().string(), "--inputs", missing, "-o", out}, {missing}));
+  EXPECT_FALSE(fs::exists(out));
+}
+
+TEST_F(Cli, UsageErrorsExitNonZero) {
+  const Result none = wam({});
+  EXPECT_NE(none.code, 0) << none;
+  const Result unknown = wam({"frobnicate"});
+  EXPECT_NE(unknown.code, 0) << unknown;
+  const Result help = wam({"--help"});
+  EXPECT_EQ(help.code, 0) << help;
+  EXPECT_NE(help.out.find("synth"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace wam
