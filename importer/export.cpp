@@ -100,6 +100,12 @@ void check_tensor_set(const std::map<std::string, Shape>& required, const std::m
   throw Error(message);
 }
 
+TensorMap Export::all_weights() const {
+  TensorMap all = weights;
+  for (const auto& [name, t] : scheduler_weights) all[name] = t;
+  return all;
+}
+
 ModelGraphs Export::student_graphs() const { return build_fastwam(config, FastWamOptions{lora, true}); }
 ModelGraphs Export::teacher_graphs() const { return build_fastwam(config, FastWamOptions{{}, false}); }
 
@@ -197,6 +203,8 @@ Export load_export(const fs::path& dir) {
     ex.scheduler_weights[e.name] = t;
   }
   check_tensor_set(weights_of({&base.scheduler}), sched_provided, sched.path().string());
+  for (const auto& [name, t] : ex.scheduler_weights)
+    if (ex.weights.count(name)) fail(sched.path().string(), ": tensor '", name, "' has the name of a model weight");
 
   require_file(dir / "stats.json", "the normalization statistics");
   ex.stats = parse_stats(read_text(dir / "stats.json"), (dir / "stats.json").string(), c.proprio_dim, c.action.action_dim);

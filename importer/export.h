@@ -32,6 +32,9 @@ struct Export {
   std::vector<std::filesystem::path> weight_files;  // base files, for reporting
   std::string weight_naming;  // "fastwam", or "diffusers" if any name needed mapping
 
+  // The denoiser's and the scheduler's weights in one map (their names never collide: checked at load).
+  TensorMap all_weights() const;
+
   // Graphs: the student (adapters + interval branch) and the teacher (neither).
   ModelGraphs student_graphs() const;
   ModelGraphs teacher_graphs() const;

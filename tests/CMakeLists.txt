@@ -34,7 +34,7 @@ wam_test(graph_test
 wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
 
 wam_test(graph_passes_test
-  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp
+  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/fusion_test.cpp graph/pipeline_test.cpp
   LIBS wam_runtime)
 
 wam_test(memory_plan_test SOURCES graph/passes/memory_plan_test.cpp LIBS wam_graph)
@@ -55,3 +55,7 @@ target_compile_definitions(tools_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
 add_test(NAME goldens_reproducible
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/check_goldens.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR}/tests/reference/goldens)
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
+
+wam_test(plan_test
+  SOURCES engine/plan_test.cpp
+  LIBS wam_runtime)

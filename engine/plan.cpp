@@ -1,0 +1,459 @@
+#include "engine/plan.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstring>
+
+#include "base/error.h"
+#include "graph/passes/memory_plan.h"
+
+namespace wam {
+
+int64_t node_flops(const Graph& g, const Node& n) {
+  const Value& out = g.value(n.output);
+  switch (n.op) {
+    case Op::Linear:
+    case Op::LinearGeluTanh:
+    case Op::LinearGatedResidual: {
+      const Shape& w = g.value(n.inputs[1]).shape;
+      return 2 * (numel(out.shape) / w[0]) * w[0] * (numel(w) / w[0]);
+    }
+    case Op::Attention: {
+      const int64_t tq = g.value(n.inputs[0]).shape[0], tk = g.value(n.inputs[1]).shape[0];
+      return 4 * tq * tk * g.value(n.inputs[0]).shape[1];
+    }
+    default:
+      return numel(out.shape);
+  }
+}
+
+int64_t graph_flops(const Graph& g) {
+  int64_t total = 0;
+  for (const Node& n : g.nodes()) total += node_flops(g, n);
+  return total;
+}
+
+const Tensor& WeightStorePacked::packed(const std::string& name) {
+  if (auto it = packed_.find(name); it != packed_.end()) return it->second;
+  auto w = weights_.find(name);
+  if (w == weights_.end()) fail("weight '", name, "' is not in the model");
+  const Tensor& t = w->second;
+  const int64_t n = t.dim(0), k = t.numel() / n;
+  const std::vector<float> values = t.to_f32();
+  Tensor out;
+  if (dtype_ == DType::BF16) {
+    out = Tensor::zeros(DType::BF16, {int64_t(kernels::packed_bf16_elements(n, k))});
+    kernels::pack_bf16(values.data(), n, k, out.mutable_data_as<uint16_t>());
+  } else {
+    out = Tensor::zeros(DType::F32, {int64_t(kernels::packed_f32_elements(n, k))});
+    kernels::pack_f32(values.data(), n, k, out.mutable_data_as<float>());
+  }
+  return packed_[name] = out;
+}
+
+const Tensor& WeightStorePacked::plain(const std::string& name) {
+  if (auto it = plain_.find(name); it != plain_.end()) return it->second;
+  auto w = weights_.find(name);
+  if (w == weights_.end()) fail("weight '", name, "' is not in the model");
+  const Tensor& t = w->second;
+  return plain_[name] = t.dtype() == DType::F32 ? t : Tensor::from_f32(t.shape(), t.to_f32());
+}
+
+// Where an operand is: in the arena (activations, inputs) or fixed memory (weights, constants).
+struct Operand {
+  bool in_arena = true;
+  size_t offset = 0;
+  const void* data = nullptr;
+  Shape shape;
+  DType dtype = DType::F32;
+};
+
+struct Plan::Step {
+  Op op;
+  Attrs attrs;
+  std::vector<Operand> in;
+  Operand out;
+  const Tensor* packed = nullptr;  // the GEMM weight
+  int64_t m = 0, n = 0, k = 0;
+  std::vector<int64_t> stride_a, stride_b;  // broadcasting binary ops: input strides per output dim
+};
+
+Plan::~Plan() = default;
+
+namespace {
+
+template <class T = float>
+T* at(std::byte* arena, const Operand& o) {
+  return reinterpret_cast<T*>(arena + o.offset);
+}
+template <class T = float>
+const T* read(std::byte* arena, const Operand& o) {
+  return o.in_arena ? reinterpret_cast<const T*>(arena + o.offset) : static_cast<const T*>(o.data);
+}
+
+std::vector<int64_t> broadcast_strides(const Shape& shape, const Shape& out) {
+  std::vector<int64_t> strides(out.size(), 0);
+  int64_t stride = 1;
+  for (size_t i = 0; i < shape.size(); ++i) {
+    const size_t d = shape.size() - 1 - i, o = out.size() - 1 - i;
+    strides[o] = shape[d] == 1 ? 0 : stride;
+    stride *= shape[d];
+  }
+  return strides;
+}
+
+void split(const Shape& s, int64_t axis, int64_t& outer, int64_t& dim, int64_t& inner) {
+  if (axis < 0) axis += int64_t(s.size());
+  outer = 1, inner = 1, dim = s[axis];
+  for (int64_t i = 0; i < axis; ++i) outer *= s[i];
+  for (size_t i = size_t(axis) + 1; i < s.size(); ++i) inner *= s[i];
+}
+
+bool elementwise_in_place(Op op) {
+  switch (op) {
+    case Op::Add: case Op::Sub: case Op::Mul: case Op::Affine: case Op::SiLU: case Op::GeluTanh: case Op::GeluErf:
+    case Op::Sigmoid: case Op::LayerNorm: case Op::RMSNorm: case Op::LayerNormScaleShift: case Op::Rope:
+    case Op::RMSNormRope:
+      return true;
+    default:
+      return false;
+  }
+}
+
+}  // namespace
+
+const Plan::Slot& Plan::input(const std::string& name) const {
+  auto it = inputs_.find(name);
+  if (it == inputs_.end()) fail("plan ", name_, ": no input '", name, "'");
+  return it->second;
+}
+
+const Plan::Slot& Plan::output(const std::string& name) const {
+  auto it = outputs_.find(name);
+  if (it == outputs_.end()) fail("plan ", name_, ": no output '", name, "'");
+  return it->second;
+}
+
+std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, const PlanOptions& options) {
+  auto plan = std::unique_ptr<Plan>(new Plan());
+  plan->name_ = g.name();
+  plan->table_ = &kernels::kernel_table(options.isa);
+  const auto& nodes = g.nodes();
+  const int end = static_cast<int>(nodes.size());
+
+  // Lifetimes: inputs from step 0, activations from their producer, to their last reader (outputs: the end).
+  std::vector<int> first(g.values().size(), -1), last(g.values().size(), -1);
+  for (ValueId id : g.inputs()) first[id] = last[id] = 0;
+  for (int i = 0; i < end; ++i) {
+    first[nodes[i].output] = last[nodes[i].output] = i;
+    for (ValueId in : nodes[i].inputs)
+      if (first[in] >= 0) last[in] = std::max(last[in], i);
+  }
+  std::vector<bool> is_output(g.values().size(), false);
+  for (const auto& [name, id] : g.outputs()) {
+    if (first[id] < 0) fail("plan ", g.name(), ": output '", name, "' is a weight or constant");
+    last[id] = end, is_output[id] = true;
+  }
+  std::vector<bool> is_input(g.values().size(), false);
+  for (ValueId id : g.inputs()) is_input[id] = true;
+
+  GreedyPlanner planner;
+  std::vector<size_t> buffer(g.values().size(), SIZE_MAX);
+  for (ValueId id = 0; id < ValueId(g.values().size()); ++id) {
+    if (first[id] < 0) continue;
+    const Value& v = g.value(id);
+    buffer[id] = planner.add_buffer(size_t(numel(v.shape)) * dtype_size(v.dtype), first[id], last[id]);
+  }
+  for (const Node& n : nodes) {
+    if (!elementwise_in_place(n.op)) continue;
+    const ValueId in = n.inputs[0];
+    if (buffer[in] == SIZE_MAX || is_input[in] || is_output[in] || last[in] != first[n.output]) continue;
+    if (g.value(in).shape != g.value(n.output).shape || g.value(in).dtype != g.value(n.output).dtype) continue;
+    planner.allow_in_place(buffer[n.output], buffer[in]);
+  }
+  planner.plan();
+  std::string why;
+  if (!planner.check_no_overlap(&why)) fail("plan ", g.name(), ": memory plan overlaps: ", why);  // a planner bug
+  plan->stats_.arena_bytes = planner.arena_bytes();
+  plan->stats_.lower_bound_bytes = planner.lower_bound_bytes();
+  plan->stats_.naive_bytes = planner.naive_bytes();
+
+  auto operand = [&](ValueId id, bool gemm_weight) {
+    const Value& v = g.value(id);
+    Operand o;
+    o.shape = v.shape;
+    o.dtype = v.dtype;
+    if (v.role == Role::Weight) {
+      o.in_arena = false;
+      if (!gemm_weight) {
+        const Tensor& t = weights.plain(v.name);
+        o.data = t.data();
+        plan->stats_.weight_bytes += t.nbytes();
+      }
+    } else if (v.role == Role::Constant) {
+      o.in_arena = false;
+      o.data = v.data.data();
+      o.dtype = v.data.dtype();
+      if (o.dtype != DType::F32 && o.dtype != DType::U8) fail("plan ", g.name(), ": constant '", v.name, "' is ", dtype_name(o.dtype));
+    } else {
+      o.offset = planner.offset(buffer[id]);
+    }
+    return o;
+  };
+
+  for (const Node& n : nodes) {
+    Step s;
+    s.op = n.op;
+    s.attrs = n.attrs;
+    const bool gemm = n.op == Op::Linear || n.op == Op::LinearGeluTanh || n.op == Op::LinearGatedResidual;
+    for (size_t i = 0; i < n.inputs.size(); ++i) s.in.push_back(operand(n.inputs[i], gemm && i == 1));
+    s.out = operand(n.output, false);
+    if (gemm) {
+      const Value& w = g.value(n.inputs[1]);
+      if (w.role != Role::Weight) fail("plan ", g.name(), ": node '", n.name, "' multiplies by a computed tensor; only weights are supported");
+      s.packed = &weights.packed(w.name);
+      plan->stats_.weight_bytes += s.packed->nbytes();
+      s.n = w.shape[0];
+      s.k = numel(w.shape) / s.n;
+      s.m = numel(g.value(n.inputs[0]).shape) / s.k;
+    }
+    if (n.op == Op::Add || n.op == Op::Sub || n.op == Op::Mul) {
+      s.stride_a = broadcast_strides(g.value(n.inputs[0]).shape, s.out.shape);
+      s.stride_b = broadcast_strides(g.value(n.inputs[1]).shape, s.out.shape);
+    }
+    if (n.op == Op::Attention)
+      plan->scratch_floats_ = std::max(plan->scratch_floats_, kernels::attention_scratch_floats(g.value(n.inputs[1]).shape[0]));
+    plan->stats_.flops += node_flops(g, n);
+    plan->steps_.push_back(std::move(s));
+  }
+  for (ValueId id : g.inputs())
+    plan->inputs_[g.value(id).name] = Slot{planner.offset(buffer[id]), g.value(id).shape, g.value(id).dtype};
+  for (const auto& [name, id] : g.outputs())
+    plan->outputs_[name] = Slot{planner.offset(buffer[id]), g.value(id).shape, g.value(id).dtype};
+  plan->stats_.steps = plan->steps_.size();
+  return plan;
+}
+
+void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool) const {
+  const kernels::KernelTable& kt = *table_;
+  for (const Step& s : steps_) {
+    float* y = at(arena, s.out);
+    const int64_t count = numel(s.out.shape);
+    switch (s.op) {
+      case Op::Linear:
+      case Op::LinearGeluTanh:
+      case Op::LinearGatedResidual: {
+        kernels::GemmArgs a;
+        a.m = s.m, a.n = s.n, a.k = s.k;
+        a.a = read(arena, s.in[0]);
+        a.lda = s.k;
+        a.w = s.packed->data();
+        a.bias = s.in.size() >= 3 ? read(arena, s.in[2]) : nullptr;
+        a.c = y;
+        a.ldc = s.n;
+        a.epilogue = s.op == Op::LinearGeluTanh ? kernels::Epilogue::gelu_tanh
+                   : s.op == Op::LinearGatedResidual ? kernels::Epilogue::gated_residual
+                   : a.bias ? kernels::Epilogue::bias : kernels::Epilogue::none;
+        if (s.op == Op::LinearGatedResidual) a.residual = read(arena, s.in[3]), a.gate = read(arena, s.in[4]);
+        auto gemm = s.packed->dtype() == DType::BF16 ? kt.bf16_gemm : kt.f32_gemm;
+        pool.parallel_for_aligned(s.n, kernels::kPanel, [&](int64_t begin, int64_t end, int) {
+          kernels::GemmArgs part = a;
+          part.n_begin = begin, part.n_end = end;
+          gemm(part);
+        });
+        break;
+      }
+      case Op::Attention: {
+        kernels::AttentionArgs a;
+        a.tq = s.in[0].shape[0], a.tk = s.in[1].shape[0];
+        a.heads = int64_t(s.attrs.scalar("heads")), a.head_dim = int64_t(s.attrs.scalar("head_dim"));
+        a.q = read(arena, s.in[0]), a.k = read(arena, s.in[1]), a.v = read(arena, s.in[2]);
+        a.ldq = a.ldk = a.ldv = a.ldo = a.heads * a.head_dim;
+        if (s.in.size() == 4) {
+          a.mask = read<uint8_t>(arena, s.in[3]);
+          a.mask_per_query = s.in[3].shape.size() == 2;
+        }
+        a.scale = float(1.0 / std::sqrt(double(a.head_dim)));
+        a.out = y;
+        pool.parallel_for(a.heads, [&](int64_t begin, int64_t end, int thread) {
+          kernels::AttentionArgs part = a;
+          part.head_begin = begin, part.head_end = end;
+          part.scratch = scratch + size_t(thread) * scratch_floats_;
+          kt.attention(part);
+        });
+        break;
+      }
+      case Op::LayerNorm:
+      case Op::RMSNorm:
+      case Op::LayerNormScaleShift:
+      case Op::RMSNormRope: {
+        kernels::RowArgs a;
+        a.c = s.out.shape.back();
+        a.rows = count / a.c;
+        a.x = read(arena, s.in[0]);
+        a.y = y;
+        a.eps = float(s.attrs.scalar("eps"));
+        if (s.in.size() >= 2) a.weight = read(arena, s.in[1]);
+        if (s.op != Op::RMSNormRope && s.in.size() >= 3) a.bias = read(arena, s.in[2]);
+        auto norm = s.op == Op::RMSNorm || s.op == Op::RMSNormRope ? kt.rms_norm : kt.layer_norm;
+        pool.parallel_for(a.rows, [&](int64_t begin, int64_t end, int) {
+          kernels::RowArgs part = a;
+          part.row_begin = begin, part.row_end = end;
+          norm(part);
+        });
+        if (s.op != Op::RMSNormRope) break;
+        [[fallthrough]];
+      }
+      case Op::Rope: {
+        const size_t table = s.op == Op::Rope ? 1 : 2;
+        kernels::RopeArgs a;
+        a.tokens = s.out.shape[0];
+        a.heads = int64_t(s.attrs.scalar("heads"));
+        a.half = s.out.shape[1] / a.heads / 2;
+        a.x = s.op == Op::Rope ? read(arena, s.in[0]) : y;
+        a.y = y;
+        a.cos = read(arena, s.in[table]);
+        a.sin = read(arena, s.in[table + 1]);
+        pool.parallel_for(a.tokens, [&](int64_t begin, int64_t end, int) {
+          kernels::RopeArgs part = a;
+          part.row_begin = begin, part.row_end = end;
+          kt.rope(part);
+        });
+        break;
+      }
+      case Op::GeluTanh: kt.gelu_tanh(read(arena, s.in[0]), y, count); break;
+      case Op::SiLU: kt.silu(read(arena, s.in[0]), y, count); break;
+      case Op::GeluErf: {
+        const float* x = read(arena, s.in[0]);
+        for (int64_t i = 0; i < count; ++i) y[i] = float(0.5 * x[i] * (1.0 + std::erf(x[i] / std::sqrt(2.0))));
+        break;
+      }
+      case Op::Sigmoid: {
+        const float* x = read(arena, s.in[0]);
+        for (int64_t i = 0; i < count; ++i) y[i] = float(1.0 / (1.0 + std::exp(-double(x[i]))));
+        break;
+      }
+      case Op::Affine: {
+        const float* x = read(arena, s.in[0]);
+        const float alpha = float(s.attrs.scalar("alpha")), beta = float(s.attrs.scalar("beta"));
+        for (int64_t i = 0; i < count; ++i) y[i] = alpha * x[i] + beta;
+        break;
+      }
+      case Op::Add:
+      case Op::Sub:
+      case Op::Mul: {
+        const float* a = read(arena, s.in[0]);
+        const float* b = read(arena, s.in[1]);
+        const Shape& shape = s.out.shape;
+        const int64_t inner = shape.empty() ? 1 : shape.back();
+        const int64_t rank = int64_t(shape.size());
+        std::array<int64_t, 8> index{};
+        if (rank > 8) fail("plan ", name_, ": broadcasting beyond rank 8");
+        for (int64_t flat = 0; flat < count; flat += inner) {
+          int64_t ia = 0, ib = 0;
+          for (int64_t d = 0; d + 1 < rank; ++d) ia += index[d] * s.stride_a[d], ib += index[d] * s.stride_b[d];
+          const int64_t sa = rank ? s.stride_a[rank - 1] : 0, sb = rank ? s.stride_b[rank - 1] : 0;
+          for (int64_t j = 0; j < inner; ++j) {
+            const float u = a[ia + j * sa], v = b[ib + j * sb];
+            y[flat + j] = s.op == Op::Add ? u + v : s.op == Op::Sub ? u - v : u * v;
+          }
+          for (int64_t d = rank - 2; d >= 0; --d) {
+            if (++index[d] < shape[d]) break;
+            index[d] = 0;
+          }
+        }
+        break;
+      }
+      case Op::Concat: {
+        int64_t outer, dim, inner;
+        const int64_t axis = int64_t(s.attrs.scalar("axis"));
+        split(s.out.shape, axis, outer, dim, inner);
+        const size_t elem = dtype_size(s.out.dtype);
+        int64_t offset = 0;
+        for (const Operand& in : s.in) {
+          int64_t xo, xd, xi;
+          split(in.shape, axis, xo, xd, xi);
+          const std::byte* x = read<std::byte>(arena, in);
+          for (int64_t o = 0; o < outer; ++o)
+            std::memcpy(reinterpret_cast<std::byte*>(y) + size_t((o * dim + offset) * inner) * elem, x + size_t(o * xd * inner) * elem,
+                        size_t(xd * inner) * elem);
+          offset += xd;
+        }
+        break;
+      }
+      case Op::Slice: {
+        int64_t outer, dim, inner;
+        split(s.in[0].shape, int64_t(s.attrs.scalar("axis")), outer, dim, inner);
+        const int64_t start = int64_t(s.attrs.scalar("start")), length = int64_t(s.attrs.scalar("length"));
+        const float* x = read(arena, s.in[0]);
+        for (int64_t o = 0; o < outer; ++o)
+          std::memcpy(y + o * length * inner, x + (o * dim + start) * inner, size_t(length * inner) * sizeof(float));
+        break;
+      }
+      case Op::Reshape:
+        std::memmove(y, read(arena, s.in[0]), size_t(count) * sizeof(float));
+        break;
+      case Op::Sinusoid: {
+        const int64_t half = int64_t(s.attrs.scalar("dim")) / 2;
+        const double t = double(read(arena, s.in[0])[0]) * s.attrs.scalar("scale");
+        for (int64_t i = 0; i < half; ++i) {
+          const double arg = t * std::pow(10000.0, -double(i) / double(half));
+          y[i] = float(std::cos(arg)), y[half + i] = float(std::sin(arg));
+        }
+        break;
+      }
+      case Op::Patchify: {
+        const auto& p = s.attrs.list("patch");
+        const Shape& in = s.in[0].shape;
+        const int64_t C = in[0], F = in[1], H = in[2], W = in[3];
+        const int64_t gh = H / p[1], gw = W / p[2], features = C * p[0] * p[1] * p[2];
+        const float* x = read(arena, s.in[0]);
+        for (int64_t f = 0; f < F / p[0]; ++f)
+          for (int64_t h = 0; h < gh; ++h)
+            for (int64_t w = 0; w < gw; ++w) {
+              float* row = y + ((f * gh + h) * gw + w) * features;
+              for (int64_t c = 0; c < C; ++c)
+                for (int64_t kf = 0; kf < p[0]; ++kf)
+                  for (int64_t kh = 0; kh < p[1]; ++kh)
+                    for (int64_t kw = 0; kw < p[2]; ++kw)
+                      *row++ = x[((c * F + f * p[0] + kf) * H + h * p[1] + kh) * W + w * p[2] + kw];
+            }
+        break;
+      }
+      case Op::ReduceMean:
+      case Op::ReduceRms: {
+        int64_t outer, dim, inner;
+        split(s.in[0].shape, int64_t(s.attrs.scalar("axis")), outer, dim, inner);
+        const float* x = read(arena, s.in[0]);
+        for (int64_t o = 0; o < outer; ++o)
+          for (int64_t e = 0; e < inner; ++e) {
+            double acc = 0;
+            for (int64_t d = 0; d < dim; ++d) {
+              const double v = x[(o * dim + d) * inner + e];
+              acc += s.op == Op::ReduceMean ? v : v * v;
+            }
+            acc /= double(dim);
+            y[o * inner + e] = float(s.op == Op::ReduceMean ? acc : std::sqrt(acc));
+          }
+        break;
+      }
+      case Op::MaskedMean: {
+        const float* x = read(arena, s.in[0]);
+        const uint8_t* mask = read<uint8_t>(arena, s.in[1]);
+        const int64_t T = s.in[0].shape[0], C = s.in[0].shape[1];
+        int64_t valid = 0;
+        for (int64_t t = 0; t < T; ++t) valid += mask[t] != 0;
+        for (int64_t c = 0; c < C; ++c) {
+          double acc = 0;
+          for (int64_t t = 0; t < T; ++t)
+            if (mask[t]) acc += x[t * C + c];
+          y[c] = valid ? float(acc / double(valid)) : 0.0f;
+        }
+        break;
+      }
+    }
+  }
+}
+
+}  // namespace wam

@@ -1,0 +1,162 @@
+#include "graph/passes/fusion.h"
+
+#include <map>
+
+#include "base/error.h"
+#include "graph/rewrite.h"
+
+namespace wam {
+namespace {
+
+const Node* producer(const Graph& g, ValueId id) {
+  const int p = g.value(id).producer;
+  return p < 0 ? nullptr : &g.nodes()[static_cast<size_t>(p)];
+}
+
+bool plain_linear(const Graph& g, const Node& n) {
+  return n.op == Op::Linear && n.inputs.size() == 3 && g.value(n.inputs[1]).role == Role::Weight &&
+         g.value(n.inputs[1]).shape.size() == 2 && g.value(n.inputs[2]).role == Role::Weight;
+}
+
+// Rule 1: merges Linear nodes with the same input into one Linear and slices.
+void merge_projections(Graph& graph, PassContext& ctx) {
+  std::map<ValueId, std::vector<const Node*>> by_input;
+  for (const Node& n : graph.nodes())
+    if (plain_linear(graph, n)) by_input[n.inputs[0]].push_back(&n);
+  std::map<const Node*, std::vector<const Node*>> groups;  // first node of a group -> the group
+  std::map<const Node*, const Node*> member_of;
+  for (auto& [input, nodes] : by_input) {
+    if (nodes.size() < 2) continue;
+    groups[nodes.front()] = nodes;
+    for (const Node* n : nodes) member_of[n] = nodes.front();
+  }
+  if (groups.empty()) return;
+  TensorMap& weights = *ctx.weights;
+  GraphCopier copier(graph, graph.name());
+  for (const Node& node : graph.nodes()) {
+    auto it = member_of.find(&node);
+    if (it == member_of.end()) {
+      copier.copy(node);
+      continue;
+    }
+    if (it->second != &node) continue;  // emitted with its group's first node
+    const std::vector<const Node*>& group = groups.at(&node);
+    const Value& w0 = graph.value(node.inputs[1]);
+    const std::string wname = w0.name + ":merged", bname = graph.value(node.inputs[2]).name + ":merged";
+    int64_t rows = 0;
+    for (const Node* n : group) rows += graph.value(n->inputs[1]).shape[0];
+    const int64_t k = w0.shape[1];
+    if (!weights.count(wname)) {
+      std::vector<float> w, b;
+      for (const Node* n : group) {
+        const std::vector<float> part = weights.at(graph.value(n->inputs[1]).name).to_f32();
+        const std::vector<float> bias = weights.at(graph.value(n->inputs[2]).name).to_f32();
+        w.insert(w.end(), part.begin(), part.end());
+        b.insert(b.end(), bias.begin(), bias.end());
+      }
+      weights[wname] = Tensor::from_f32({rows, k}, w);
+      weights[bname] = Tensor::from_f32({rows}, b);
+    }
+    Graph& t = copier.target();
+    const ValueId merged = t.add_node(Op::Linear, node.name + ":merged",
+                                      {copier.map(node.inputs[0]), t.add_weight(wname, {rows, k}), t.add_weight(bname, {rows})});
+    const int axis = static_cast<int>(graph.value(node.output).shape.size()) - 1;
+    int64_t start = 0;
+    for (const Node* n : group) {
+      const int64_t n_rows = graph.value(n->inputs[1]).shape[0];
+      copier.replace(n->output, t.add_node(Op::Slice, graph.value(n->output).name, {merged},
+                                           Attrs().set("axis", axis).set("start", double(start)).set("length", double(n_rows))));
+      start += n_rows;
+    }
+    ctx.report["fusion.merged_projections"] += static_cast<int64_t>(group.size());
+  }
+  graph = copier.finish();
+}
+
+// Rules 2-5: one node absorbs its single-reader producers.
+void fuse_epilogues(Graph& graph, PassContext& ctx) {
+  const std::vector<int> uses = use_counts(graph);
+  auto single = [&](ValueId id) { return uses[id] == 1; };
+  std::vector<bool> absorbed(graph.values().size(), false);
+  struct Rewrite {
+    Op op;
+    std::vector<ValueId> inputs;  // source ids
+    Attrs attrs;
+    const char* rule;
+  };
+  std::map<const Node*, Rewrite> rewrites;
+  for (const Node& n : graph.nodes()) {
+    if (n.op == Op::GeluTanh) {
+      const Node* lin = producer(graph, n.inputs[0]);
+      if (lin && plain_linear(graph, *lin) && single(lin->output)) {
+        rewrites[&n] = {Op::LinearGeluTanh, lin->inputs, {}, "fusion.linear_gelu"};
+        absorbed[lin->output] = true;
+      }
+    } else if (n.op == Op::Add) {
+      bool done = false;
+      for (int side = 0; side < 2 && !done; ++side) {  // Add(r, Mul(g, Linear)) in either order
+        const Node* mul = producer(graph, n.inputs[1 - side]);
+        if (!mul || mul->op != Op::Mul || !single(mul->output)) continue;
+        for (int m = 0; m < 2 && !done; ++m) {
+          const Node* lin = producer(graph, mul->inputs[1 - m]);
+          const ValueId gate = mul->inputs[m];
+          if (!lin || !plain_linear(graph, *lin) || !single(lin->output)) continue;
+          const Shape& out = graph.value(lin->output).shape;
+          if (graph.value(gate).shape != Shape{out.back()} || graph.value(n.inputs[side]).shape != out) continue;
+          rewrites[&n] = {Op::LinearGatedResidual, {lin->inputs[0], lin->inputs[1], lin->inputs[2], n.inputs[side], gate}, {}, "fusion.gated_residual"};
+          absorbed[mul->output] = absorbed[lin->output] = true;
+          done = true;
+        }
+      }
+      if (done) continue;
+      for (int side = 0; side < 2 && !done; ++side) {  // Add(Mul(LayerNorm(x), s), t)
+        const Node* mul = producer(graph, n.inputs[side]);
+        const ValueId shift = n.inputs[1 - side];
+        if (!mul || mul->op != Op::Mul || !single(mul->output)) continue;
+        for (int m = 0; m < 2 && !done; ++m) {
+          const Node* ln = producer(graph, mul->inputs[m]);
+          const ValueId scale = mul->inputs[1 - m];
+          if (!ln || ln->op != Op::LayerNorm || ln->inputs.size() != 1 || !single(ln->output)) continue;
+          const int64_t c = graph.value(ln->output).shape.back();
+          if (graph.value(scale).shape != Shape{c} || graph.value(shift).shape != Shape{c}) continue;
+          rewrites[&n] = {Op::LayerNormScaleShift, {ln->inputs[0], scale, shift}, ln->attrs, "fusion.layer_norm_modulate"};
+          absorbed[mul->output] = absorbed[ln->output] = true;
+          done = true;
+        }
+      }
+    } else if (n.op == Op::Rope) {
+      const Node* norm = producer(graph, n.inputs[0]);
+      if (norm && norm->op == Op::RMSNorm && single(norm->output)) {
+        Attrs attrs = n.attrs;
+        attrs.set("eps", norm->attrs.scalar("eps"));
+        rewrites[&n] = {Op::RMSNormRope, {norm->inputs[0], norm->inputs[1], n.inputs[1], n.inputs[2]}, attrs, "fusion.rms_norm_rope"};
+        absorbed[norm->output] = true;
+      }
+    }
+  }
+  if (rewrites.empty()) return;
+  GraphCopier copier(graph, graph.name());
+  for (const Node& node : graph.nodes()) {
+    if (absorbed[node.output]) continue;
+    auto it = rewrites.find(&node);
+    if (it == rewrites.end()) {
+      copier.copy(node);
+      continue;
+    }
+    std::vector<ValueId> inputs;
+    for (ValueId in : it->second.inputs) inputs.push_back(copier.map(in));
+    copier.replace(node.output, copier.target().add_node(it->second.op, graph.value(node.output).name, inputs, it->second.attrs));
+    ++ctx.report[it->second.rule];
+  }
+  graph = copier.finish();
+}
+
+}  // namespace
+
+void run_fusion(Graph& graph, PassContext& ctx) {
+  if (!ctx.weights) fail("fusion needs the weights");
+  merge_projections(graph, ctx);
+  fuse_epilogues(graph, ctx);
+}
+
+}  // namespace wam

@@ -1,0 +1,46 @@
+// The graph compiler: the only place that orders the passes. From the builder's graphs (LoRA as side paths,
+// (t, r) as inputs, cross-attention K/V in the step) it makes what a denoising call runs: a prologue once per
+// call, one step graph per interval of every candidate budget's schedule (all of the same structure, with
+// the interval's constants folded in), and the scheduler.
+#pragma once
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "graph/builders/fastwam.h"
+#include "graph/model_config.h"
+#include "graph/passes/pass.h"
+
+namespace wam {
+
+struct CompileOptions {
+  bool keep_lora = false;    // keep y = Wx + s B(Ax) instead of fusing W' = W + sBA
+  std::vector<int> budgets;  // candidate budgets; empty: the config's
+};
+
+// One (t, r) a step runs at: the preview (1, 0), and (sigma_i, sigma_{i+1}) for i = 1..K-1 of each budget.
+struct Interval {
+  double t = 0, r = 0;
+  std::string label;  // "preview", "K4.i1" (the first budget that uses it)
+};
+std::vector<Interval> step_intervals(const ModelConfig& config, const std::vector<int>& budgets);
+
+struct CompiledModel {
+  Graph prologue{"prologue"};
+  std::vector<Interval> intervals;
+  std::vector<Graph> steps;  // steps[i] runs intervals[i]
+  Graph scheduler{"scheduler"};
+  TensorMap weights;         // every weight the graphs read (base, LoRA-fused, merged), by name
+  std::map<std::string, int64_t> report;
+};
+
+// `weights` must hold every weight of `graphs`, the scheduler's included (Export::all_weights()). Each
+// stage's effect is in `report`.
+CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs, const TensorMap& weights,
+                            const CompileOptions& options, const Evaluator& evaluate);
+
+// True if two graphs have the same nodes, attributes, value shapes and weights (constants may differ).
+bool same_structure(const Graph& a, const Graph& b);
+
+}  // namespace wam

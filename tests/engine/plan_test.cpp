@@ -1,0 +1,103 @@
+// Differential test of the engine: every compiled plan (prologue, the step at each interval, scheduler) run
+// by the executor on every ISA this host has, against the reference executor on the same graph.
+#include "engine/plan.h"
+
+#include "engine/arena.h"
+#include "engine/reference_executor.h"
+#include "graph/pipeline.h"
+#include "tests/graph/passes/pass_test_util.h"
+#include "tests/kernels/kernel_test_util.h"
+
+namespace wam {
+namespace {
+
+using testing::all_close;
+
+struct Case {
+  std::string preset;
+  kernels::Isa isa;
+  DType dtype;
+};
+
+class PlanTest : public ::testing::TestWithParam<Case> {};
+
+TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
+  const Case c = GetParam();
+  WAM_SKIP_UNSUPPORTED_ISA(c.isa);
+  testing::PassFixture f(c.preset);
+  const ModelConfig& config = f.model->config;
+  const CompiledModel m = compile_model(config, f.model->student_graphs(), f.model->all_weights(), {false, {1, 2, 4}}, f.ctx.evaluate);
+  WeightStorePacked weights(m.weights, c.dtype);
+  ThreadPool pool(2);
+  const PlanOptions options{c.dtype, c.isa, pool.threads()};
+  Arena arena;
+  const double atol = c.dtype == DType::BF16 ? testing::kBf16Atol : testing::kAtol;
+  const double rtol = c.dtype == DType::BF16 ? testing::kBf16Rtol : testing::kRtol;
+
+  const TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
+                            {"state", Tensor::from_f32({config.proprio_dim}, normalize_state(f.inputs.state.to_f32(), f.model->stats.state_mean, f.model->stats.state_std))}};
+  auto prologue = Plan::build(m.prologue, weights, options);
+  const TensorMap context = run_plan(*prologue, pro_in, arena, pool);
+  const TensorMap context_ref = run_reference(m.prologue, m.weights, pro_in);
+  for (const auto& [name, t] : context_ref) EXPECT_TRUE(all_close(context.at(name), t, atol, rtol)) << name;
+  EXPECT_LE(prologue->stats().arena_bytes, prologue->stats().naive_bytes);
+  EXPECT_GE(prologue->stats().arena_bytes, prologue->stats().lower_bound_bytes);
+
+  TensorMap step_in = context_ref;
+  step_in["x"] = f.inputs.noise;
+  step_in["context_mask"] = f.prologue.at("context_mask");
+  for (size_t i = 0; i < m.steps.size(); ++i) {
+    auto step = Plan::build(m.steps[i], weights, options);
+    const TensorMap got = run_plan(*step, step_in, arena, pool);
+    const TensorMap want = run_reference(m.steps[i], m.weights, step_in);
+    for (const char* out : {"velocity", "hidden"})
+      EXPECT_TRUE(all_close(got.at(out), want.at(out), atol, rtol)) << m.intervals[i].label << " " << out;
+  }
+
+  const ActionConfig& ac = config.action;
+  const TensorMap sched_in = {{"action_hidden", Tensor::from_f32({ac.horizon, ac.hidden_dim}, testing::random_floats(size_t(ac.horizon * ac.hidden_dim), 1))},
+                              {"action_velocity", Tensor::from_f32({ac.horizon, ac.action_dim}, testing::random_floats(size_t(ac.horizon * ac.action_dim), 2))},
+                              {"state", Tensor::from_f32({config.proprio_dim}, testing::random_floats(size_t(config.proprio_dim), 3))},
+                              {"text", f.inputs.text}, {"text_mask", f.inputs.text_mask}};
+  auto scheduler = Plan::build(m.scheduler, weights, options);
+  const TensorMap got = run_plan(*scheduler, sched_in, arena, pool);
+  const TensorMap want = run_reference(m.scheduler, m.weights, sched_in);
+  for (const char* out : {"risk", "benefit"}) EXPECT_TRUE(all_close(got.at(out), want.at(out), atol, rtol)) << out;
+}
+
+// fp32 results do not depend on the thread count (fixed reduction order).
+TEST(PlanDeterminism, Fp32ResultsAreIdenticalForAnyThreadCount) {
+  testing::PassFixture f("small");
+  const CompiledModel m = compile_model(f.model->config, f.model->student_graphs(), f.model->all_weights(), {false, {1}}, f.ctx.evaluate);
+  WeightStorePacked weights(m.weights, DType::F32);
+  TensorMap in = f.prologue;
+  const TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
+                            {"state", Tensor::zeros(DType::F32, {f.model->config.proprio_dim})}};
+  std::vector<float> first;
+  for (int threads : {1, 2, 3}) {
+    ThreadPool pool(threads);
+    Arena arena;
+    const PlanOptions options{DType::F32, kernels::best_isa(), threads};
+    TensorMap step_in = run_plan(*Plan::build(m.prologue, weights, options), pro_in, arena, pool);
+    step_in["x"] = f.inputs.noise;
+    step_in["context_mask"] = f.prologue.at("context_mask");
+    const std::vector<float> u = run_plan(*Plan::build(m.steps[0], weights, options), step_in, arena, pool).at("velocity").to_f32();
+    if (first.empty()) first = u;
+    else EXPECT_EQ(u, first) << threads << " threads";
+  }
+}
+
+std::vector<Case> cases() {
+  std::vector<Case> out;
+  for (const char* preset : {"tiny", "small"})
+    for (kernels::Isa isa : testing::all_isas())
+      for (DType dtype : {DType::F32, DType::BF16}) out.push_back({preset, isa, dtype});
+  return out;
+}
+
+INSTANTIATE_TEST_SUITE_P(All, PlanTest, ::testing::ValuesIn(cases()), [](const ::testing::TestParamInfo<Case>& info) {
+  return info.param.preset + "_" + std::string(kernels::isa_name(info.param.isa)) + "_" + std::string(dtype_name(info.param.dtype));
+});
+
+}  // namespace
+}  // namespace wam
