@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstring>
 #include <new>
+#include <vector>
 
 #include "base/error.h"
 
@@ -36,7 +37,13 @@ TensorMap run_plan(const Plan& plan, const TensorMap& inputs, Arena& arena, Thre
            dtype_name(slot.dtype), shape_str(slot.shape));
     std::memcpy(arena.data() + slot.offset, t.data(), slot.bytes());
   }
-  plan.run(arena.data(), arena.scratch(), pool);
+  std::vector<const void*> externals;
+  for (const std::string& name : plan.external_inputs()) {
+    auto it = inputs.find(name);
+    if (it == inputs.end()) fail("plan ", plan.name(), ": external input '", name, "' is not given");
+    externals.push_back(it->second.data());
+  }
+  plan.run(arena.data(), arena.scratch(), pool, externals.data());
   TensorMap out;
   for (const auto& [name, slot] : plan.outputs()) {
     Tensor t = Tensor::zeros(slot.dtype, slot.shape);

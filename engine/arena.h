@@ -31,7 +31,8 @@ class Arena {
 };
 
 // Convenience for tools and tests (allocates its outputs; the control loop uses the slots directly):
-// copies `inputs` into the plan's input slots, runs it, and returns its outputs as F32 tensors.
+// copies `inputs` into the plan's input slots (external inputs are read in place from `inputs`), runs it,
+// and returns its outputs.
 TensorMap run_plan(const Plan& plan, const TensorMap& inputs, Arena& arena, ThreadPool& pool);
 
 }  // namespace wam

@@ -36,6 +36,11 @@ int64_t graph_flops(const Graph& g) {
 
 const Tensor& WeightStorePacked::packed(const std::string& name) {
   if (auto it = packed_.find(name); it != packed_.end()) return it->second;
+  if (prepacked_)
+    if (auto it = prepacked_->find(name); it != prepacked_->end()) {
+      if (it->second.dtype() != dtype_) fail("packed weight '", name, "' is ", dtype_name(it->second.dtype()), ", expected ", dtype_name(dtype_));
+      return packed_[name] = it->second;
+    }
   auto w = weights_.find(name);
   if (w == weights_.end()) fail("weight '", name, "' is not in the model");
   const Tensor& t = w->second;
@@ -63,6 +68,7 @@ const Tensor& WeightStorePacked::plain(const std::string& name) {
 // Where an operand is: in the arena (activations, inputs) or fixed memory (weights, constants).
 struct Operand {
   bool in_arena = true;
+  int external = -1;  // index into run()'s externals
   size_t offset = 0;
   const void* data = nullptr;
   Shape shape;
@@ -87,8 +93,11 @@ template <class T = float>
 T* at(std::byte* arena, const Operand& o) {
   return reinterpret_cast<T*>(arena + o.offset);
 }
+thread_local const void* const* current_externals = nullptr;  // of the run() in progress on this thread
+
 template <class T = float>
 const T* read(std::byte* arena, const Operand& o) {
+  if (o.external >= 0) return static_cast<const T*>(current_externals[o.external]);
   return o.in_arena ? reinterpret_cast<const T*>(arena + o.offset) : static_cast<const T*>(o.data);
 }
 
@@ -158,10 +167,18 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
   std::vector<bool> is_input(g.values().size(), false);
   for (ValueId id : g.inputs()) is_input[id] = true;
 
+  std::map<std::string, int> external;
+  for (const std::string& name : options.external_inputs) {
+    const ValueId id = g.find(name);
+    if (id < 0 || g.value(id).role != Role::Input) fail("plan ", g.name(), ": external input '", name, "' is not an input");
+    external[name] = static_cast<int>(plan->external_names_.size());
+    plan->external_names_.push_back(name);
+  }
+
   GreedyPlanner planner;
   std::vector<size_t> buffer(g.values().size(), SIZE_MAX);
   for (ValueId id = 0; id < ValueId(g.values().size()); ++id) {
-    if (first[id] < 0) continue;
+    if (first[id] < 0 || (is_input[id] && external.count(g.value(id).name))) continue;
     const Value& v = g.value(id);
     buffer[id] = planner.add_buffer(size_t(numel(v.shape)) * dtype_size(v.dtype), first[id], last[id]);
   }
@@ -196,6 +213,9 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
       o.data = v.data.data();
       o.dtype = v.data.dtype();
       if (o.dtype != DType::F32 && o.dtype != DType::U8) fail("plan ", g.name(), ": constant '", v.name, "' is ", dtype_name(o.dtype));
+    } else if (auto it = external.find(v.name); v.role == Role::Input && it != external.end()) {
+      o.in_arena = false;
+      o.external = it->second;
     } else {
       o.offset = planner.offset(buffer[id]);
     }
@@ -228,15 +248,20 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     plan->steps_.push_back(std::move(s));
   }
   for (ValueId id : g.inputs())
-    plan->inputs_[g.value(id).name] = Slot{planner.offset(buffer[id]), g.value(id).shape, g.value(id).dtype};
+    if (!external.count(g.value(id).name))
+      plan->inputs_[g.value(id).name] = Slot{planner.offset(buffer[id]), g.value(id).shape, g.value(id).dtype};
   for (const auto& [name, id] : g.outputs())
     plan->outputs_[name] = Slot{planner.offset(buffer[id]), g.value(id).shape, g.value(id).dtype};
   plan->stats_.steps = plan->steps_.size();
   return plan;
 }
 
-void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool) const {
+void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* const* externals) const {
   const kernels::KernelTable& kt = *table_;
+  if (!external_names_.empty() && !externals) fail("plan ", name_, ": run without its external inputs");
+  // Operands are resolved on the calling thread before any work is split, so a thread-local suffices (and
+  // keeps concurrent sessions running the same plan apart).
+  current_externals = externals;
   for (const Step& s : steps_) {
     float* y = at(arena, s.out);
     const int64_t count = numel(s.out.shape);

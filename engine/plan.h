@@ -20,6 +20,9 @@ struct PlanOptions {
   DType gemm_dtype = DType::F32;                 // F32 or BF16 weights for the GEMMs
   kernels::Isa isa = kernels::Isa::portable;
   int threads = 1;                               // the pool the plan will run on (for per-thread scratch)
+  // Inputs read in place from memory the caller binds at run time (a step reads the prologue's K/V where
+  // the prologue wrote them), instead of being copied into the arena.
+  std::vector<std::string> external_inputs;
 };
 
 struct PlanStats {
@@ -36,7 +39,9 @@ int64_t graph_flops(const Graph& graph);
 // Packed weights shared by every plan of a model (one copy, whatever the number of plans and sessions).
 class WeightStorePacked {
  public:
-  WeightStorePacked(const TensorMap& weights, DType gemm_dtype) : weights_(weights), dtype_(gemm_dtype) {}
+  // `prepacked` (a bundle's): GEMM weights already packed in `gemm_dtype`, used as they are.
+  WeightStorePacked(const TensorMap& weights, DType gemm_dtype, const TensorMap* prepacked = nullptr)
+      : weights_(weights), dtype_(gemm_dtype), prepacked_(prepacked) {}
   // The packed GEMM weight of `name` ([N, K...] flattened), packed on first use.
   const Tensor& packed(const std::string& name);
   const Tensor& plain(const std::string& name);  // as F32
@@ -45,6 +50,7 @@ class WeightStorePacked {
  private:
   const TensorMap& weights_;
   DType dtype_;
+  const TensorMap* prepacked_;
   std::map<std::string, Tensor> packed_, plain_;
 };
 
@@ -71,9 +77,13 @@ class Plan {
   const std::map<std::string, Slot>& inputs() const { return inputs_; }
   const std::map<std::string, Slot>& outputs() const { return outputs_; }
 
+  // The external inputs, in the order run() takes their addresses.
+  const std::vector<std::string>& external_inputs() const { return external_names_; }
+
   // Runs every step. `arena` has arena_bytes() (64-byte aligned), `scratch` pool.threads() blocks of
-  // scratch_floats_per_thread() floats. Inputs must have been written to their slots.
-  void run(std::byte* arena, float* scratch, ThreadPool& pool) const;
+  // scratch_floats_per_thread() floats. Inputs must have been written to their slots; `externals[i]` is the
+  // address of external_inputs()[i].
+  void run(std::byte* arena, float* scratch, ThreadPool& pool, const void* const* externals = nullptr) const;
 
   struct Step;
   ~Plan();
@@ -86,6 +96,7 @@ class Plan {
   const kernels::KernelTable* table_ = nullptr;
   std::vector<Step> steps_;
   std::map<std::string, Slot> inputs_, outputs_;
+  std::vector<std::string> external_names_;
 };
 
 }  // namespace wam

@@ -15,6 +15,12 @@ std::string_view op_name(Op op) {
   return kNames[static_cast<size_t>(op)];
 }
 
+std::optional<Op> op_from_name(std::string_view name) {
+  for (int i = 0; i < kOpCount; ++i)
+    if (op_name(static_cast<Op>(i)) == name) return static_cast<Op>(i);
+  return std::nullopt;
+}
+
 std::string_view role_name(Role role) {
   switch (role) {
     case Role::Input: return "input";

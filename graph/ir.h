@@ -4,6 +4,7 @@
 #pragma once
 
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -17,7 +18,14 @@ enum class Op : uint8_t {
 #undef WAM_OP
 };
 
+constexpr int kOpCount = 0
+#define WAM_OP(name, min_inputs, max_inputs, summary) +1
+#include "graph/ops.def"
+#undef WAM_OP
+    ;
+
 std::string_view op_name(Op op);
+std::optional<Op> op_from_name(std::string_view name);
 
 // What a value is: supplied per call (Input), a parameter from the export (Weight), data baked into the
 // graph (Constant: RoPE tables, folded values), or computed by a node (Activation).

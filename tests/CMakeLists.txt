@@ -59,3 +59,7 @@ set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 wam_test(plan_test
   SOURCES engine/plan_test.cpp
   LIBS wam_runtime)
+
+wam_test(bundle_test
+  SOURCES runtime/bundle_test.cpp
+  LIBS wam_runtime)

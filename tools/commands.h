@@ -15,5 +15,6 @@ struct Command {
 Command add_synth_command(CLI::App& app);
 Command add_inspect_command(CLI::App& app);
 Command add_run_command(CLI::App& app);
+Command add_convert_command(CLI::App& app);
 
 }  // namespace wam

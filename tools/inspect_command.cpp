@@ -6,6 +6,7 @@
 #include "graph/dump.h"
 #include "importer/export.h"
 #include "importer/safetensors.h"
+#include "runtime/engine_runner.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -63,6 +64,41 @@ json inspect_export(const fs::path& dir) {
                       {"scheduler", graph_json(graphs.scheduler)}}}};
 }
 
+json plan_json(const Plan& p, const Graph& g) {
+  const PlanStats& s = p.stats();
+  return {{"arena_bytes", s.arena_bytes}, {"lower_bound_bytes", s.lower_bound_bytes}, {"naive_bytes", s.naive_bytes},
+          {"flops", s.flops}, {"nodes", g.nodes().size()}, {"weight_bytes_read", s.weight_bytes}};
+}
+
+json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
+  const auto model = EngineModel::load(path, EngineOptions{isa, 1});
+  const Bundle& b = model->bundle();
+  const json& m = b.manifest();
+  json steps = json::array();
+  for (size_t i = 0; i < model->step_count(); ++i) {
+    json j = plan_json(model->step(i), b.step(i));
+    j["interval"] = {{"t", b.intervals()[i].t}, {"r", b.intervals()[i].r}, {"label", b.intervals()[i].label}};
+    steps.push_back(std::move(j));
+  }
+  const kernels::KernelTable& k = model->prologue().kernels();
+  const json& report = m.at("report");
+  return {{"path", path.string()},
+          {"kind", "bundle"},
+          {"family", m.at("family")},
+          {"file_size", b.file_size()},
+          {"gemm_dtype", m.at("gemm_dtype")},
+          {"budgets", m.at("budgets")},
+          {"lora", m.at("lora")},
+          {"isa", std::string(kernels::isa_name(model->isa()))},
+          {"kernels", {{"f32_gemm", k.f32_gemm_name}, {"bf16_gemm", k.bf16_gemm_name}, {"attention", k.attention_name}}},
+          {"weights_bytes", report.at("weights_bytes")},
+          {"folded_constants", {{"tensors", report.at("constants")}, {"bytes", report.at("constant_bytes")}}},
+          {"step_flops_before_compilation", report.at("step_flops_before")},
+          {"report", report},
+          {"plans", {{"prologue", plan_json(model->prologue(), b.prologue())}, {"step", steps},
+                     {"scheduler", plan_json(model->scheduler(), b.scheduler())}}}};
+}
+
 json inspect_file(const fs::path& path) {
   const SafetensorsFile file = SafetensorsFile::open(path);
   json tensors = json::array();
@@ -77,6 +113,22 @@ json inspect_file(const fs::path& path) {
 }
 
 void print_text(const json& j) {
+  if (j["kind"] == "bundle") {
+    const json& p = j["plans"];
+    std::cout << j["path"].get<std::string>() << ": " << j["family"].get<std::string>() << " bundle, " << j["file_size"]
+              << " bytes, GEMM weights " << j["gemm_dtype"].get<std::string>() << ", budgets " << j["budgets"].dump() << "\n"
+              << "  lora: " << j["lora"]["applied"] << " of " << j["lora"]["expected"] << " fused; kernels (" << j["isa"].get<std::string>()
+              << "): " << j["kernels"]["f32_gemm"].get<std::string>() << ", " << j["kernels"]["bf16_gemm"].get<std::string>() << ", "
+              << j["kernels"]["attention"].get<std::string>() << "\n";
+    auto line = [](const std::string& name, const json& plan) {
+      std::cout << "  " << name << ": " << plan["nodes"] << " nodes, " << plan["flops"] << " FLOP, arena " << plan["arena_bytes"]
+                << " B (lower bound " << plan["lower_bound_bytes"] << ", naive " << plan["naive_bytes"] << ")\n";
+    };
+    line("prologue", p["prologue"]);
+    line("step (" + std::to_string(p["step"].size()) + " intervals, first)", p["step"][0]);
+    line("scheduler", p["scheduler"]);
+    return;
+  }
   if (j["kind"] == "safetensors") {
     std::cout << j["path"].get<std::string>() << ": valid safetensors, " << j["tensors"].size() << " tensors, "
               << j["elements"] << " elements, " << j["file_size"] << " bytes\n";
@@ -99,9 +151,9 @@ void print_text(const json& j) {
 }  // namespace
 
 Command add_inspect_command(CLI::App& app) {
-  auto* cmd = app.add_subcommand("inspect", "validate and describe an export directory or a .safetensors file");
+  auto* cmd = app.add_subcommand("inspect", "validate and describe an export directory, a .wamb bundle or a .safetensors file");
   struct Args {
-    std::string path, graph;
+    std::string path, graph, isa;
     bool json = false, dot = false;
   };
   auto a = std::make_shared<Args>();
@@ -109,6 +161,7 @@ Command add_inspect_command(CLI::App& app) {
   cmd->add_flag("--json", a->json, "print JSON");
   cmd->add_option("--graph", a->graph, "print one graph of an export: prologue | step | scheduler | teacher-step");
   cmd->add_flag("--dot", a->dot, "with --graph: Graphviz DOT instead of text");
+  cmd->add_option("--isa", a->isa, "for a bundle: the ISA whose kernels to report (default: the best)");
   return {cmd, [a] {
     const fs::path path = a->path;
     if (!fs::exists(path)) fail(path.string(), ": no such file or directory");
@@ -123,7 +176,14 @@ Command add_inspect_command(CLI::App& app) {
       std::cout << (a->dot ? graph_to_dot(*g) : graph_to_text(*g));
       return 0;
     }
-    const json j = fs::is_directory(path) ? inspect_export(path) : inspect_file(path);
+    std::optional<kernels::Isa> isa;
+    if (!a->isa.empty()) {
+      isa = kernels::isa_from_name(a->isa);
+      if (!isa) fail("--isa: unknown ISA '", a->isa, "'");
+    }
+    // A safetensors file whose metadata says it is a bundle is inspected as one.
+    const bool bundle = !fs::is_directory(path) && SafetensorsFile::open(path).metadata().count("wam.format");
+    const json j = fs::is_directory(path) ? inspect_export(path) : bundle ? inspect_bundle(path, isa) : inspect_file(path);
     if (a->json) std::cout << j.dump(2) << "\n";
     else print_text(j);
     return 0;

@@ -5,32 +5,50 @@
 
 #include "base/error.h"
 #include "importer/safetensors.h"
+#include "runtime/engine_runner.h"
 #include "runtime/reference_runner.h"
 #include "tools/commands.h"
 
 namespace wam {
 
 Command add_run_command(CLI::App& app) {
-  auto* cmd = app.add_subcommand("run", "denoise one action chunk (reference executor)");
+  auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
-    std::string model, inputs, output, policy = "fixed:4";
+    std::string model, inputs, output, policy = "fixed:4", isa;
     uint64_t seed = 0;
-    bool json = false, teacher = false;
+    int threads = ThreadPool::default_threads();
+    bool json = false, teacher = false, reference = false;
   };
   auto a = std::make_shared<Args>();
-  cmd->add_option("model", a->model, "export directory")->required();
+  cmd->add_option("model", a->model, "bundle (.wamb) or export directory")->required();
   cmd->add_option("--inputs", a->inputs, "input tensors (.safetensors); missing ones are generated from --seed");
   cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
   cmd->add_option("--policy", a->policy, "fixed:K")->default_val("fixed:4");
   cmd->add_option("--seed", a->seed, "seed for inputs not given")->default_val(0);
-  cmd->add_flag("--teacher", a->teacher, "run the base model without adapters and interval branch");
+  cmd->add_flag("--teacher", a->teacher, "run the base model without adapters and interval branch (export, reference)");
+  cmd->add_flag("--reference", a->reference, "run on the reference executor (needs an export directory)");
+  cmd->add_option("--threads", a->threads, "threads of the engine's pool (default: the machine's cores)");
+  cmd->add_option("--isa", a->isa, "force a kernel ISA: portable | avx2 | avx512 | avx512bf16 | amx (default: the best, or WAM_ISA)");
   cmd->add_flag("--json", a->json, "print a JSON summary");
   return {cmd, [a] {
     namespace fs = std::filesystem;
     if (fs::exists(a->output) && fs::is_directory(a->output)) fail(a->output, ": is a directory");
     const auto start = std::chrono::steady_clock::now();
-    const Export model = load_export(a->model);
-    const int budget = parse_fixed_policy(a->policy, model.config.budgets);
+    const bool bundle = fs::is_regular_file(a->model);
+    if (bundle && (a->reference || a->teacher))
+      fail(a->model, ": --reference and --teacher run the reference executor, which needs the export directory");
+    if (!bundle && !fs::is_directory(a->model)) fail(a->model, ": no such bundle or export directory");
+    std::optional<kernels::Isa> isa;
+    if (!a->isa.empty()) {
+      isa = kernels::isa_from_name(a->isa);
+      if (!isa) fail("--isa: unknown ISA '", a->isa, "' (expected portable, avx2, avx512, avx512bf16 or amx)");
+    }
+    std::unique_ptr<Export> model;
+    std::shared_ptr<const EngineModel> engine;
+    if (bundle) engine = EngineModel::load(a->model, EngineOptions{isa, a->threads});
+    else model = std::make_unique<Export>(load_export(a->model));
+    const ModelConfig& config = bundle ? engine->config() : model->config;
+    const int budget = parse_fixed_policy(a->policy, config.budgets);
     TensorMap given;
     if (!a->inputs.empty()) {
       const SafetensorsFile file = SafetensorsFile::open(a->inputs);
@@ -43,11 +61,17 @@ Command add_run_command(CLI::App& app) {
     }
     TensorMap generated;
     const CallInputs inputs = with_context(a->inputs.empty() ? "inputs" : a->inputs,
-                                           [&] { return complete_inputs(model.config, given, a->seed, generated); });
+                                           [&] { return complete_inputs(config, given, a->seed, generated); });
     const auto loaded = std::chrono::steady_clock::now();
-    const ReferenceRunner runner(model, a->teacher);
-    const CallResult result = runner.run_fixed(inputs, budget);
+    CallResult result;
+    if (bundle) {
+      EngineSession session(engine);
+      result = session.run_fixed(inputs, budget);
+    } else {
+      result = ReferenceRunner(*model, a->teacher).run_fixed(inputs, budget);
+    }
     const auto done = std::chrono::steady_clock::now();
+    const std::string executor = bundle ? cat("engine (", kernels::isa_name(engine->isa()), ", ", a->threads, " threads)") : "reference";
 
     Tensor budget_tensor = Tensor::zeros(DType::I32, {1});
     budget_tensor.mutable_data_as<int32_t>()[0] = result.budget;
@@ -56,18 +80,18 @@ Command add_run_command(CLI::App& app) {
                                                        {"preview", result.preview},
                                                        {"budget", budget_tensor}};
     for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
-    write_safetensors(a->output, out, {{"policy", a->policy}, {"executor", "reference"}, {"seed", std::to_string(a->seed)}});
+    write_safetensors(a->output, out, {{"policy", a->policy}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
 
     const double load_ms = std::chrono::duration<double, std::milli>(loaded - start).count();
     const double call_ms = std::chrono::duration<double, std::milli>(done - loaded).count();
     if (a->json) {
       nlohmann::json j = {{"output", a->output}, {"policy", a->policy}, {"budget", result.budget},
-                          {"evaluations", result.evaluations}, {"executor", "reference"}, {"teacher", a->teacher},
+                          {"evaluations", result.evaluations}, {"executor", executor}, {"teacher", a->teacher},
                           {"load_ms", load_ms}, {"call_ms", call_ms}};
       for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
       std::cout << j.dump(2) << "\n";
     } else {
-      std::cout << "budget " << result.budget << ": " << result.evaluations << " denoiser evaluations (reference executor) in "
+      std::cout << "budget " << result.budget << ": " << result.evaluations << " denoiser evaluations (" << executor << ") in "
                 << call_ms << " ms; wrote action, action_normalized, preview, budget";
       if (!generated.empty()) std::cout << " and the generated inputs";
       std::cout << " to " << a->output << "\n";

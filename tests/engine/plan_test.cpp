@@ -29,7 +29,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   const CompiledModel m = compile_model(config, f.model->student_graphs(), f.model->all_weights(), {false, {1, 2, 4}}, f.ctx.evaluate);
   WeightStorePacked weights(m.weights, c.dtype);
   ThreadPool pool(2);
-  const PlanOptions options{c.dtype, c.isa, pool.threads()};
+  PlanOptions options{c.dtype, c.isa, pool.threads(), {}};
   Arena arena;
   const double atol = c.dtype == DType::BF16 ? testing::kBf16Atol : testing::kAtol;
   const double rtol = c.dtype == DType::BF16 ? testing::kBf16Rtol : testing::kRtol;
@@ -46,8 +46,11 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   TensorMap step_in = context_ref;
   step_in["x"] = f.inputs.noise;
   step_in["context_mask"] = f.prologue.at("context_mask");
+  // The step reads the prologue's outputs in place (external inputs), as a session runs it.
+  for (const auto& [name, t] : context_ref) options.external_inputs.push_back(name);
   for (size_t i = 0; i < m.steps.size(); ++i) {
     auto step = Plan::build(m.steps[i], weights, options);
+    EXPECT_EQ(step->external_inputs().size(), context_ref.size());
     const TensorMap got = run_plan(*step, step_in, arena, pool);
     const TensorMap want = run_reference(m.steps[i], m.weights, step_in);
     for (const char* out : {"velocity", "hidden"})
@@ -59,6 +62,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
                               {"action_velocity", Tensor::from_f32({ac.horizon, ac.action_dim}, testing::random_floats(size_t(ac.horizon * ac.action_dim), 2))},
                               {"state", Tensor::from_f32({config.proprio_dim}, testing::random_floats(size_t(config.proprio_dim), 3))},
                               {"text", f.inputs.text}, {"text_mask", f.inputs.text_mask}};
+  options.external_inputs.clear();
   auto scheduler = Plan::build(m.scheduler, weights, options);
   const TensorMap got = run_plan(*scheduler, sched_in, arena, pool);
   const TensorMap want = run_reference(m.scheduler, m.weights, sched_in);
@@ -77,7 +81,7 @@ TEST(PlanDeterminism, Fp32ResultsAreIdenticalForAnyThreadCount) {
   for (int threads : {1, 2, 3}) {
     ThreadPool pool(threads);
     Arena arena;
-    const PlanOptions options{DType::F32, kernels::best_isa(), threads};
+    const PlanOptions options{DType::F32, kernels::best_isa(), threads, {}};
     TensorMap step_in = run_plan(*Plan::build(m.prologue, weights, options), pro_in, arena, pool);
     step_in["x"] = f.inputs.noise;
     step_in["context_mask"] = f.prologue.at("context_mask");

@@ -1,0 +1,268 @@
+#include "runtime/bundle.h"
+
+#include <chrono>
+#include <cstring>
+#include <set>
+
+#include "base/error.h"
+#include "base/random.h"
+#include "engine/reference_executor.h"
+#include "graph/serialize.h"
+#include "importer/config.h"
+#include "importer/strict_json.h"
+#include "kernels/kernels.h"
+
+namespace wam {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+bool gemm_op(Op op) { return op == Op::Linear || op == Op::LinearGeluTanh || op == Op::LinearGatedResidual; }
+
+// Names of the weights that some graph multiplies by (input 1 of a GEMM): these are stored packed.
+std::set<std::string> gemm_weights(const std::vector<const Graph*>& graphs) {
+  std::set<std::string> names;
+  for (const Graph* g : graphs)
+    for (const Node& n : g->nodes())
+      if (gemm_op(n.op)) names.insert(g->value(n.inputs[1]).name);
+  return names;
+}
+
+std::string hex(uint64_t v) {
+  char text[17];
+  std::snprintf(text, sizeof text, "%016llx", static_cast<unsigned long long>(v));
+  return text;
+}
+
+uint64_t manifest_checksum(const std::string& text) { return fnv1a(text); }
+
+json stats_json(const NormStats& s) {
+  return {{"state", {{"mean", s.state_mean}, {"std", s.state_std}}}, {"action", {{"mean", s.action_mean}, {"std", s.action_std}}}};
+}
+
+}  // namespace
+
+json convert_export(const fs::path& export_dir, const fs::path& out, const ConvertOptions& options,
+                    const std::function<void(const std::string&)>& progress) {
+  auto say = [&](const std::string& line) { if (progress) progress(line); };
+  if (options.dtype != DType::F32 && options.dtype != DType::BF16) fail("--dtype: expected f32 or bf16");
+  if (fs::exists(out) && !options.force) fail(out.string(), ": exists; refusing to overwrite it (use --force)");
+  if (fs::is_directory(out)) fail(out.string(), ": is a directory");
+  const auto start = std::chrono::steady_clock::now();
+  const Export ex = load_export(export_dir);
+  say(cat("imported ", export_dir.string(), ": ", ex.weights.size() + ex.scheduler_weights.size(), " tensors, LoRA ",
+          ex.adapter.lora.size(), " of ", ex.lora_expected, " projections"));
+  CompileOptions co;
+  co.keep_lora = options.keep_lora;
+  co.budgets = options.budgets.empty() ? ex.config.budgets : options.budgets;
+  for (int k : co.budgets)
+    if (std::find(ex.config.budgets.begin(), ex.config.budgets.end(), k) == ex.config.budgets.end())
+      fail("--budgets: ", k, " is not one of the export's budgets");
+  const ModelGraphs graphs = ex.student_graphs();
+  const auto flops_before = [&] {
+    int64_t f = 0;
+    for (const Node& n : graphs.step.nodes()) {
+      const Value& out_value = graphs.step.value(n.output);
+      if (gemm_op(n.op)) {
+        const Shape& w = graphs.step.value(n.inputs[1]).shape;
+        f += 2 * (numel(out_value.shape) / w[0]) * numel(w);
+      } else if (n.op == Op::Attention) {
+        f += 4 * graphs.step.value(n.inputs[0]).shape[0] * graphs.step.value(n.inputs[1]).shape[0] * graphs.step.value(n.inputs[0]).shape[1];
+      } else {
+        f += numel(out_value.shape);
+      }
+    }
+    return f;
+  }();
+  say("compiling: LoRA fusion, hoisting, per-interval folding, fusion");
+  const CompiledModel m = compile_model(ex.config, graphs, ex.all_weights(), co,
+                                        [](const Graph& g, const TensorMap& w, const TensorMap& in) { return run_reference(g, w, in); });
+  say(cat("compiled ", m.steps.size(), " step intervals; LoRA applied ", m.report.count("lora.applied") ? m.report.at("lora.applied") : 0));
+
+  // Tensors: packed GEMM weights, plain weights, constants (deduplicated by content).
+  std::vector<const Graph*> all_graphs = {&m.prologue, &m.scheduler};
+  for (const Graph& s : m.steps) all_graphs.push_back(&s);
+  const std::set<std::string> packed = gemm_weights(all_graphs);
+  std::vector<TensorSpec> specs;
+  std::vector<std::function<void(std::vector<std::byte>&)>> fills;
+  json weight_index = json::object();
+  uint64_t weight_bytes = 0;
+  for (const auto& [name, t] : m.weights) {
+    if (packed.count(name)) {
+      const int64_t n = t.dim(0), k = t.numel() / n;
+      const bool bf16 = options.dtype == DType::BF16;
+      const int64_t elements = int64_t(bf16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k));
+      specs.push_back({name, options.dtype, {elements}});
+      fills.push_back([t, n, k, bf16](std::vector<std::byte>& bytes) {
+        const std::vector<float> values = t.to_f32();
+        if (bf16) kernels::pack_bf16(values.data(), n, k, reinterpret_cast<uint16_t*>(bytes.data()));
+        else kernels::pack_f32(values.data(), n, k, reinterpret_cast<float*>(bytes.data()));
+      });
+      weight_index[name] = {{"kind", "packed"}, {"shape", t.shape()}, {"dtype", std::string(dtype_name(options.dtype))}};
+      weight_bytes += uint64_t(elements) * dtype_size(options.dtype);
+    } else {
+      specs.push_back({name, DType::F32, t.shape()});
+      fills.push_back([t](std::vector<std::byte>& bytes) {
+        const std::vector<float> values = t.to_f32();
+        std::memcpy(bytes.data(), values.data(), bytes.size());
+      });
+      weight_index[name] = {{"kind", "plain"}, {"shape", t.shape()}};
+      weight_bytes += uint64_t(t.numel()) * 4;
+    }
+  }
+  std::map<std::pair<uint64_t, Shape>, std::string> constant_names;  // content -> tensor name
+  size_t constant_count = 0;
+  uint64_t constant_bytes = 0;
+  auto constant_tensor = [&](const Graph& g) {
+    return [&](ValueId id) {
+      const Tensor& data = g.value(id).data;
+      std::string bytes(static_cast<const char*>(data.data()), data.nbytes());
+      const auto key = std::make_pair(fnv1a(bytes) ^ uint64_t(data.dtype()), data.shape());
+      if (auto it = constant_names.find(key); it != constant_names.end()) return it->second;
+      const std::string name = cat("const.", constant_count++);
+      specs.push_back({name, data.dtype(), data.shape()});
+      fills.push_back([data](std::vector<std::byte>& out) { std::memcpy(out.data(), data.data(), out.size()); });
+      constant_bytes += data.nbytes();
+      return constant_names[key] = name;
+    };
+  };
+
+  json steps_constants = json::array();
+  json step_graph = graph_to_json(m.steps.front(), constant_tensor(m.steps.front()));
+  for (const Graph& s : m.steps) {
+    json index = json::object();
+    for (ValueId id = 0; id < ValueId(s.values().size()); ++id)
+      if (s.value(id).role == Role::Constant) index[s.value(id).name] = constant_tensor(s)(id);
+    steps_constants.push_back(std::move(index));
+  }
+  json intervals = json::array();
+  for (const Interval& iv : m.intervals) intervals.push_back({{"t", iv.t}, {"r", iv.r}, {"label", iv.label}});
+  json report = m.report;
+  report["step_flops_before"] = flops_before;
+  report["constants"] = constant_count;
+  report["constant_bytes"] = constant_bytes;
+  report["weights_bytes"] = weight_bytes;
+  json manifest = {{"family", ex.config.family},
+                   {"config", json::parse(config_to_json(ex.config))},
+                   {"stats", stats_json(ex.stats)},
+                   {"gemm_dtype", std::string(dtype_name(options.dtype))},
+                   {"budgets", co.budgets},
+                   {"keep_lora", options.keep_lora},
+                   {"lora", {{"applied", m.report.count("lora.applied") ? m.report.at("lora.applied") : 0}, {"expected", ex.lora_expected}}},
+                   {"intervals", intervals},
+                   {"graphs", {{"prologue", graph_to_json(m.prologue, constant_tensor(m.prologue))},
+                               {"step", step_graph},
+                               {"step_constants", steps_constants},
+                               {"scheduler", graph_to_json(m.scheduler, constant_tensor(m.scheduler))}}},
+                   {"weights", weight_index},
+                   {"report", report}};
+  const std::string text = manifest.dump();
+  say(cat("writing ", out.string(), ": ", specs.size(), " tensors, ", (weight_bytes + constant_bytes) >> 20, " MiB"));
+  uint64_t total = weight_bytes + constant_bytes, done = 0;
+  int reported = 0;
+  write_safetensors_streamed(out, specs,
+                             {{"wam.format", "anystep-wam-bundle"},
+                              {"wam.format_version", std::to_string(kBundleFormatVersion)},
+                              {"wam.manifest", text},
+                              {"wam.manifest_fnv1a", hex(manifest_checksum(text))}},
+                             [&](size_t i, std::vector<std::byte>& bytes) {
+                               fills[i](bytes);
+                               done += bytes.size();
+                               const int percent = total ? int(100 * done / total) : 100;
+                               if (total > (64u << 20) && percent / 10 > reported / 10) {
+                                 reported = percent;
+                                 say(cat("  ", percent, "%"));
+                               }
+                             });
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  report["convert_seconds"] = seconds;
+  say(cat("done in ", seconds, " s"));
+  return report;
+}
+
+Bundle Bundle::open(const fs::path& path) {
+  Bundle b;
+  b.path_ = path;
+  b.file_ = std::make_shared<SafetensorsFile>(SafetensorsFile::open(path));
+  const std::string where = path.string();
+  const auto& meta = b.file_->metadata();
+  auto field = [&](const char* key) -> const std::string& {
+    auto it = meta.find(key);
+    if (it == meta.end()) fail(where, ": not a .wamb bundle (no ", key, " in its metadata)");
+    return it->second;
+  };
+  if (field("wam.format") != "anystep-wam-bundle") fail(where, ": not a .wamb bundle (wam.format is '", field("wam.format"), "')");
+  if (field("wam.format_version") != std::to_string(kBundleFormatVersion))
+    fail(where, ": bundle format version ", field("wam.format_version"), ", this engine reads version ", kBundleFormatVersion,
+         "; convert the export again with this wam");
+  const std::string& text = field("wam.manifest");
+  if (field("wam.manifest_fnv1a") != hex(manifest_checksum(text)))
+    fail(where, ": the manifest does not match its checksum (the file was modified or damaged)");
+  return with_context(where, [&] {
+    try {
+      b.manifest_ = parse_strict_json(text, "manifest field");
+      const json& m = b.manifest_;
+      b.config_ = parse_config(m.at("config").dump(), "manifest config");
+      b.stats_ = parse_stats(m.at("stats").dump(), "manifest stats", b.config_.proprio_dim, b.config_.action.action_dim);
+      const auto dtype = dtype_from_name(m.at("gemm_dtype").get<std::string>());
+      if (!dtype || (*dtype != DType::F32 && *dtype != DType::BF16)) fail("gemm_dtype: expected F32 or BF16");
+      b.gemm_dtype_ = *dtype;
+      // Every weight the index names must be in the file with the recorded shape (packed: the packed size).
+      std::map<std::string, Shape> shapes;  // every weight's shape in the graphs' terms
+      for (const auto& [name, w] : m.at("weights").items()) {
+        shapes[name] = w.at("shape").get<Shape>();
+        if (!b.file_->contains(name)) fail("weight '", name, "' is in the manifest but not in the file");
+        const Tensor t = b.file_->tensor(name);
+        const Shape shape = w.at("shape").get<Shape>();
+        if (w.at("kind") == "packed") {
+          const int64_t n = shape.at(0), k = numel(shape) / n;
+          const size_t expected = b.gemm_dtype_ == DType::BF16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k);
+          if (t.dtype() != b.gemm_dtype_ || t.shape() != Shape{int64_t(expected)})
+            fail("packed weight '", name, "' is ", dtype_name(t.dtype()), shape_str(t.shape()), ", expected ", dtype_name(b.gemm_dtype_), "[", expected, "]");
+          b.packed_[name] = t;
+        } else {
+          if (t.dtype() != DType::F32 || t.shape() != shape) fail("weight '", name, "' is ", dtype_name(t.dtype()), shape_str(t.shape()), ", expected F32", shape_str(shape));
+          b.plain_[name] = t;
+        }
+      }
+      auto constant = [&](const std::string& name) {
+        if (!b.file_->contains(name)) fail("constant tensor '", name, "' is not in the file");
+        return b.file_->tensor(name);
+      };
+      const json& graphs = m.at("graphs");
+      b.prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("prologue"), constant));
+      b.scheduler_ = std::make_unique<Graph>(graph_from_json(graphs.at("scheduler"), constant));
+      const json& index = graphs.at("step_constants");
+      const json& intervals = m.at("intervals");
+      if (!index.is_array() || index.size() != intervals.size() || intervals.empty()) fail("step_constants: one entry per interval expected");
+      for (size_t i = 0; i < intervals.size(); ++i) {
+        b.intervals_.push_back({intervals[i].at("t").get<double>(), intervals[i].at("r").get<double>(), intervals[i].at("label").get<std::string>()});
+        // The step's structure with interval i's constants.
+        const json& constants = index[i];
+        json step = graphs.at("step");
+        for (json& v : step.at("values"))
+          if (!v.is_null() && v.at("role") == "constant") {
+            const std::string name = v.at("name").get<std::string>();
+            if (!constants.contains(name)) fail("step_constants[", i, "]: no tensor for constant '", name, "'");
+            v["tensor"] = constants.at(name);
+          }
+        b.steps_.push_back(graph_from_json(step, constant));
+      }
+      // Every weight a graph reads is in the index with the graph's shape.
+      std::vector<const Graph*> all = {b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};
+      for (const Graph* g : all)
+        for (ValueId id : g->weights()) {
+          const Value& v = g->value(id);
+          auto it = shapes.find(v.name);
+          if (it == shapes.end()) fail("graph '", g->name(), "' reads weight '", v.name, "', which the bundle does not hold");
+          if (it->second != v.shape) fail("weight '", v.name, "': ", shape_str(it->second), " in the index, ", shape_str(v.shape), " in graph '", g->name(), "'");
+        }
+    } catch (const json::exception& e) {
+      fail("malformed manifest: ", e.what());
+    }
+    return std::move(b);
+  });
+}
+
+}  // namespace wam

@@ -1,0 +1,73 @@
+// The `.wamb` bundle: one file that is valid safetensors (any safetensors reader lists it). Its tensors are
+// the GEMM weights packed in the layout the kernels read (F32 or BF16), the other weights as F32, and the
+// graphs' constants (deduplicated); its `__metadata__` holds
+//   wam.format          "anystep-wam-bundle"
+//   wam.format_version  "1"
+//   wam.manifest        JSON: family, config, stats, gemm dtype, budgets, intervals, the compiled graphs
+//                       (prologue, one step structure with a constant index per interval, scheduler),
+//                       the weight index (packed or plain, shape) and the compiler's report
+//   wam.manifest_fnv1a  a checksum of the manifest text, so a modified manifest is detected at load
+// Loading maps the file read-only, checks the format version and the checksum, rebuilds every graph through
+// the IR's shape rules and checks every tensor reference against the file.
+#pragma once
+
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "graph/ir.h"
+#include "graph/model_config.h"
+#include "graph/pipeline.h"
+#include "importer/export.h"
+#include "importer/safetensors.h"
+
+namespace wam {
+
+constexpr int kBundleFormatVersion = 1;
+
+struct ConvertOptions {
+  DType dtype = DType::F32;   // of the packed GEMM weights
+  std::vector<int> budgets;   // empty: the export's
+  bool keep_lora = false;
+  bool force = false;         // overwrite an existing output
+};
+
+// Imports EXPORT_DIR, compiles it and writes the bundle to `out` atomically (a temporary file beside it,
+// renamed at the end). Refuses to overwrite an existing file unless `force`. `progress` gets a line per stage.
+nlohmann::json convert_export(const std::filesystem::path& export_dir, const std::filesystem::path& out,
+                              const ConvertOptions& options, const std::function<void(const std::string&)>& progress = {});
+
+class Bundle {
+ public:
+  static Bundle open(const std::filesystem::path& path);
+
+  const std::filesystem::path& path() const { return path_; }
+  const ModelConfig& config() const { return config_; }
+  const NormStats& stats() const { return stats_; }
+  DType gemm_dtype() const { return gemm_dtype_; }
+  const Graph& prologue() const { return *prologue_; }
+  const Graph& scheduler() const { return *scheduler_; }
+  const std::vector<Interval>& intervals() const { return intervals_; }
+  const Graph& step(size_t interval) const { return steps_.at(interval); }
+  const TensorMap& plain_weights() const { return plain_; }    // F32, borrowed from the mapping
+  const TensorMap& packed_weights() const { return packed_; }  // packed GEMM weights, borrowed
+  const nlohmann::json& manifest() const { return manifest_; }
+  uint64_t file_size() const { return file_->file_size(); }
+
+ private:
+  std::filesystem::path path_;
+  std::shared_ptr<SafetensorsFile> file_;
+  nlohmann::json manifest_;
+  ModelConfig config_;
+  NormStats stats_;
+  DType gemm_dtype_ = DType::F32;
+  std::unique_ptr<Graph> prologue_, scheduler_;
+  std::vector<Interval> intervals_;
+  std::vector<Graph> steps_;
+  TensorMap plain_, packed_;
+};
+
+}  // namespace wam

@@ -1,0 +1,97 @@
+#include "runtime/engine_runner.h"
+
+#include <algorithm>
+#include <cstring>
+
+#include "base/error.h"
+
+namespace wam {
+
+std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path& path, const EngineOptions& options) {
+  if (options.threads < 1) fail("--threads: expected a positive number, got ", options.threads);
+  auto model = std::shared_ptr<EngineModel>(new EngineModel(Bundle::open(path)));
+  model->isa_ = kernels::choose_isa(options.isa);
+  model->threads_ = options.threads;
+  const Bundle& b = model->bundle_;
+  model->weights_ = std::make_unique<WeightStorePacked>(b.plain_weights(), b.gemm_dtype(), &b.packed_weights());
+  PlanOptions po{b.gemm_dtype(), model->isa_, options.threads, {}};
+  model->prologue_ = Plan::build(b.prologue(), *model->weights_, po);
+  model->scheduler_ = Plan::build(b.scheduler(), *model->weights_, po);
+  for (const auto& [name, slot] : model->prologue_->outputs()) po.external_inputs.push_back(name);
+  for (size_t i = 0; i < b.intervals().size(); ++i) model->steps_.push_back(Plan::build(b.step(i), *model->weights_, po));
+  return model;
+}
+
+size_t EngineModel::interval_index(double t, double r) const {
+  const auto& intervals = bundle_.intervals();
+  for (size_t i = 0; i < intervals.size(); ++i)
+    if (intervals[i].t == t && intervals[i].r == r) return i;
+  fail(bundle_.path().string(), ": no step compiled for the interval (", t, ", ", r, ")");
+}
+
+EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(std::move(model)), pool_(model_->threads()) {
+  size_t arena = 0, scratch = model_->scheduler().scratch_floats_per_thread();
+  for (size_t i = 0; i < model_->step_count(); ++i) {
+    arena = std::max(arena, model_->step(i).arena_bytes());
+    scratch = std::max(scratch, model_->step(i).scratch_floats_per_thread());
+  }
+  arena = std::max(arena, model_->scheduler().arena_bytes());
+  scratch = std::max(scratch, model_->prologue().scratch_floats_per_thread());
+  context_.reserve(model_->prologue().arena_bytes(), scratch * size_t(pool_.threads()));
+  work_.reserve(arena, scratch * size_t(pool_.threads()));
+  // Every step plan has the same structure, so one table of external addresses serves them all.
+  const Plan& step = model_->step(0);
+  for (const std::string& name : step.external_inputs())
+    externals_.push_back(context_.data() + model_->prologue().output(name).offset);
+}
+
+void EngineSession::run_prologue(const CallInputs& in) {
+  const ModelConfig& c = model_->config();
+  const Plan& p = model_->prologue();
+  std::byte* arena = context_.data();
+  auto put = [&](const std::string& name, const void* data) { std::memcpy(arena + p.input(name).offset, data, p.input(name).bytes()); };
+  put("text", in.text.data());
+  put("obs_latent", in.obs_latent.data());
+  const std::vector<float> state = normalize_state(in.state.to_f32(), model_->bundle().stats().state_mean, model_->bundle().stats().state_std);
+  put("state", state.data());
+  uint8_t* mask = reinterpret_cast<uint8_t*>(arena + p.input("context_mask").offset);
+  std::memcpy(mask, in.text_mask.data(), size_t(c.text_len));
+  mask[c.text_len] = 1;  // the proprio token
+  p.run(arena, context_.scratch(), pool_);
+}
+
+std::vector<float> EngineSession::velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden) {
+  const Plan& s = model_->step(model_->interval_index(t, r));
+  std::byte* arena = work_.data();
+  std::memcpy(arena + s.input("x").offset, x.data(), s.input("x").bytes());
+  std::memcpy(arena + s.input("context_mask").offset, context_.data() + model_->prologue().input("context_mask").offset,
+              s.input("context_mask").bytes());
+  s.run(arena, work_.scratch(), pool_, externals_.data());
+  const float* u = reinterpret_cast<const float*>(arena + s.output("velocity").offset);
+  if (hidden) {
+    const float* h = reinterpret_cast<const float*>(arena + s.output("hidden").offset);
+    hidden->assign(h, h + numel(s.output("hidden").shape));
+  }
+  return std::vector<float>(u, u + numel(s.output("velocity").shape));
+}
+
+CallResult EngineSession::run_fixed(const CallInputs& in, int budget) {
+  const ModelConfig& c = model_->config();
+  const auto& budgets = model_->bundle().manifest().at("budgets");
+  if (std::find(budgets.begin(), budgets.end(), budget) == budgets.end())
+    fail("budget ", budget, " was not compiled into ", model_->bundle().path().string(), " (budgets ", budgets.dump(), ")");
+  run_prologue(in);
+  const Rollout rollout = run_fixed_budget([&](const std::vector<float>& x, double t, double r) { return velocity(x, t, r); },
+                                           in.noise.to_f32(), budget, c.shift);
+  const Shape shape{c.action.horizon, c.action.action_dim};
+  CallResult result;
+  result.action_normalized = Tensor::from_f32(shape, rollout.action_normalized);
+  result.preview = Tensor::from_f32(shape, rollout.preview);
+  result.action = Tensor::from_f32(shape, denormalize_action(rollout.action_normalized, model_->bundle().stats().action_mean,
+                                                             model_->bundle().stats().action_std, c.action.action_dim));
+  result.budget = budget;
+  result.evaluations = rollout.evaluations;
+  return result;
+}
+
+}  // namespace wam

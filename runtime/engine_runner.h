@@ -1,0 +1,67 @@
+// Policy calls on a compiled bundle with the engine executor. An EngineModel (the bundle, its packed weights
+// and one plan per graph) is read-only once loaded and may be shared; an EngineSession owns the memory one
+// caller runs in: the prologue's arena (its outputs, the call's context, stay there for the steps to read in
+// place), the steps' arena and the thread pool.
+#pragma once
+
+#include <filesystem>
+#include <memory>
+#include <optional>
+#include <vector>
+
+#include "engine/arena.h"
+#include "engine/plan.h"
+#include "runtime/bundle.h"
+#include "runtime/call_io.h"
+#include "runtime/reference_runner.h"
+
+namespace wam {
+
+struct EngineOptions {
+  std::optional<kernels::Isa> isa;          // default: the best this host supports (or WAM_ISA)
+  int threads = ThreadPool::default_threads();
+};
+
+class EngineModel {
+ public:
+  static std::shared_ptr<const EngineModel> load(const std::filesystem::path& bundle, const EngineOptions& options);
+
+  const Bundle& bundle() const { return bundle_; }
+  const ModelConfig& config() const { return bundle_.config(); }
+  kernels::Isa isa() const { return isa_; }
+  int threads() const { return threads_; }
+  const Plan& prologue() const { return *prologue_; }
+  const Plan& scheduler() const { return *scheduler_; }
+  const Plan& step(size_t interval) const { return *steps_.at(interval); }
+  size_t step_count() const { return steps_.size(); }
+  // The plan of the interval (t, r); throws wam::Error if the bundle was compiled without it.
+  size_t interval_index(double t, double r) const;
+
+ private:
+  explicit EngineModel(Bundle bundle) : bundle_(std::move(bundle)) {}
+  Bundle bundle_;
+  kernels::Isa isa_ = kernels::Isa::portable;
+  int threads_ = 1;
+  std::unique_ptr<WeightStorePacked> weights_;
+  std::unique_ptr<Plan> prologue_, scheduler_;
+  std::vector<std::unique_ptr<Plan>> steps_;
+};
+
+class EngineSession {
+ public:
+  explicit EngineSession(std::shared_ptr<const EngineModel> model);
+
+  // The fixed-budget policy with preview recycling; the budget must be one the bundle was compiled for.
+  CallResult run_fixed(const CallInputs& inputs, int budget);
+  // The parts, for tests and tools: run the prologue for `inputs`, then u(x, t, r) on the current context.
+  void run_prologue(const CallInputs& inputs);
+  std::vector<float> velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden = nullptr);
+
+ private:
+  std::shared_ptr<const EngineModel> model_;
+  ThreadPool pool_;
+  Arena context_, work_;
+  std::vector<const void*> externals_;  // the step plans' external inputs, in the prologue's arena
+};
+
+}  // namespace wam

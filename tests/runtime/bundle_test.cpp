@@ -1,0 +1,133 @@
+// The .wamb bundle: convert writes one valid safetensors file atomically; loading validates it; the engine
+// run of a bundle equals the reference executor on the export.
+#include "runtime/bundle.h"
+
+#include <gmock/gmock.h>
+
+#include <fstream>
+
+#include "base/error.h"
+#include "importer/synth.h"
+#include "runtime/engine_runner.h"
+#include "tests/test_util.h"
+
+namespace wam {
+namespace {
+
+using ::testing::HasSubstr;
+using testing::all_close;
+
+class BundleTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    SynthOptions o;
+    o.preset = "tiny";
+    synthesize_export(dir_ / "export", o);
+  }
+  std::string error_of(const std::function<void()>& f) {
+    try {
+      f();
+    } catch (const Error& e) {
+      return e.what();
+    }
+    return "";
+  }
+  testing::TempDir dir_;
+};
+
+TEST_F(BundleTest, EngineRunOfTheBundleEqualsTheReferenceOnTheExport) {
+  for (DType dtype : {DType::F32, DType::BF16}) {
+    const auto path = dir_ / (std::string("model-") + std::string(dtype_name(dtype)) + ".wamb");
+    ConvertOptions o;
+    o.dtype = dtype;
+    const nlohmann::json report = convert_export(dir_ / "export", path, o);
+    EXPECT_EQ(report.at("lora.applied"), 23);
+    const Export ex = load_export(dir_ / "export");
+    TensorMap generated;
+    const CallInputs in = complete_inputs(ex.config, {}, 5, generated);
+    const ReferenceRunner reference(ex);
+    EngineSession session(EngineModel::load(path, EngineOptions{std::nullopt, 2}));
+    for (int k : {1, 2, 4, 10}) {
+      const CallResult want = reference.run_fixed(in, k);
+      const CallResult got = session.run_fixed(in, k);
+      EXPECT_EQ(got.evaluations, k);
+      const double atol = dtype == DType::BF16 ? 0.02 : testing::kAtol, rtol = dtype == DType::BF16 ? 0.01 : testing::kRtol;
+      EXPECT_TRUE(all_close(got.action_normalized, want.action_normalized, atol, rtol)) << k << " " << dtype_name(dtype);
+      EXPECT_TRUE(all_close(got.preview, want.preview, atol, rtol)) << k;
+    }
+  }
+}
+
+TEST_F(BundleTest, IsValidSafetensorsWithTheManifestInItsMetadata) {
+  convert_export(dir_ / "export", dir_ / "m.wamb", {});
+  const SafetensorsFile file = SafetensorsFile::open(dir_ / "m.wamb");
+  EXPECT_EQ(file.metadata().at("wam.format"), "anystep-wam-bundle");
+  EXPECT_EQ(file.metadata().at("wam.format_version"), "1");
+  const auto manifest = nlohmann::json::parse(file.metadata().at("wam.manifest"));
+  EXPECT_EQ(manifest.at("intervals").size(), 46u);
+  EXPECT_EQ(manifest.at("graphs").at("step_constants").size(), 46u);
+  for (const auto& entry : std::filesystem::directory_iterator(dir_.path()))
+    EXPECT_EQ(entry.path().filename().string().find(".tmp-"), std::string::npos) << entry.path();
+}
+
+TEST_F(BundleTest, RefusesToOverwriteWithoutForce) {
+  convert_export(dir_ / "export", dir_ / "m.wamb", {});
+  const auto size = std::filesystem::file_size(dir_ / "m.wamb");
+  EXPECT_THAT(error_of([&] { convert_export(dir_ / "export", dir_ / "m.wamb", {}); }), HasSubstr("refusing to overwrite"));
+  EXPECT_EQ(std::filesystem::file_size(dir_ / "m.wamb"), size);
+  ConvertOptions o;
+  o.force = true;
+  o.budgets = {1, 4};
+  convert_export(dir_ / "export", dir_ / "m.wamb", o);
+  EXPECT_EQ(Bundle::open(dir_ / "m.wamb").intervals().size(), 1u + 3u);
+}
+
+TEST_F(BundleTest, RejectsABudgetTheExportDoesNotHave) {
+  ConvertOptions o;
+  o.budgets = {11};
+  EXPECT_THAT(error_of([&] { convert_export(dir_ / "export", dir_ / "m.wamb", o); }), HasSubstr("not one of the export's budgets"));
+  EXPECT_FALSE(std::filesystem::exists(dir_ / "m.wamb"));
+}
+
+// Rewrites the bundle with one metadata entry changed (the tensors kept).
+void rewrite_metadata(const std::filesystem::path& path, const std::string& key, const std::string& value) {
+  const SafetensorsFile file = SafetensorsFile::open(path);
+  std::vector<std::pair<std::string, Tensor>> tensors;
+  for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name).clone());
+  auto meta = file.metadata();
+  meta[key] = value;
+  write_safetensors(path, tensors, meta);
+}
+
+TEST_F(BundleTest, LoadRejectsAnotherFormatVersionAModifiedManifestAndATruncatedFile) {
+  convert_export(dir_ / "export", dir_ / "m.wamb", {});
+  std::filesystem::copy_file(dir_ / "m.wamb", dir_ / "v2.wamb");
+  rewrite_metadata(dir_ / "v2.wamb", "wam.format_version", "2");
+  EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "v2.wamb"); }), HasSubstr("bundle format version 2, this engine reads version 1"));
+
+  std::filesystem::copy_file(dir_ / "m.wamb", dir_ / "edit.wamb");
+  std::string manifest = SafetensorsFile::open(dir_ / "edit.wamb").metadata().at("wam.manifest");
+  manifest.replace(manifest.find("\"budgets\""), 9, "\"budgetz\"");
+  rewrite_metadata(dir_ / "edit.wamb", "wam.manifest", manifest);
+  EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "edit.wamb"); }), HasSubstr("does not match its checksum"));
+
+  std::filesystem::copy_file(dir_ / "m.wamb", dir_ / "cut.wamb");
+  std::filesystem::resize_file(dir_ / "cut.wamb", std::filesystem::file_size(dir_ / "cut.wamb") - 100);
+  EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "cut.wamb"); }), HasSubstr("cut.wamb"));
+
+  EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "export" / "scheduler.safetensors"); }), HasSubstr("not a .wamb bundle"));
+}
+
+TEST_F(BundleTest, RejectsABudgetNotCompiledIn) {
+  ConvertOptions o;
+  o.budgets = {1, 2};
+  convert_export(dir_ / "export", dir_ / "m.wamb", o);
+  const Export ex = load_export(dir_ / "export");
+  TensorMap generated;
+  const CallInputs in = complete_inputs(ex.config, {}, 5, generated);
+  EngineSession session(EngineModel::load(dir_ / "m.wamb", EngineOptions{std::nullopt, 1}));
+  EXPECT_THAT(error_of([&] { session.run_fixed(in, 4); }), HasSubstr("budget 4 was not compiled into"));
+}
+
+}  // namespace
+}  // namespace wam
