@@ -37,3 +37,9 @@ if(BUILD_TESTING)
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
 endif()
+
+# Kernel benchmarks against oneDNN / OpenBLAS / Eigen (bench/; scripts/bench-kernels runs them).
+option(WAM_BUILD_BENCH "Build the kernel benchmarks in bench/ (needs Google Benchmark)" ON)
+if(WAM_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()

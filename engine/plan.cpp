@@ -237,6 +237,7 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
       s.n = w.shape[0];
       s.k = numel(w.shape) / s.n;
       s.m = numel(g.value(n.inputs[0]).shape) / s.k;
+      plan->scratch_floats_ = std::max(plan->scratch_floats_, kernels::gemm_scratch_bytes(s.m, s.k) / sizeof(float));
     }
     if (n.op == Op::Add || n.op == Op::Sub || n.op == Op::Mul) {
       s.stride_a = broadcast_strides(g.value(n.inputs[0]).shape, s.out.shape);
@@ -282,9 +283,11 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
                    : a.bias ? kernels::Epilogue::bias : kernels::Epilogue::none;
         if (s.op == Op::LinearGatedResidual) a.residual = read(arena, s.in[3]), a.gate = read(arena, s.in[4]);
         auto gemm = s.packed->dtype() == DType::BF16 ? kt.bf16_gemm : kt.f32_gemm;
-        pool.parallel_for_aligned(s.n, kernels::kPanel, [&](int64_t begin, int64_t end, int) {
+        pool.parallel_for_aligned(s.n, kernels::kPanel, [&](int64_t begin, int64_t end, int thread) {
           kernels::GemmArgs part = a;
           part.n_begin = begin, part.n_end = end;
+          part.scratch = scratch + size_t(thread) * scratch_floats_;
+          part.scratch_bytes = scratch_floats_ * sizeof(float);
           gemm(part);
         });
         break;

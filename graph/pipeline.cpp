@@ -5,6 +5,7 @@
 
 #include "base/error.h"
 #include "graph/passes/constant_folding.h"
+#include "graph/schedule.h"
 #include "graph/passes/dead_code.h"
 #include "graph/passes/fusion.h"
 #include "graph/passes/hoisting.h"
@@ -12,15 +13,6 @@
 
 namespace wam {
 namespace {
-
-std::vector<double> sigmas(int budget, double shift) {
-  std::vector<double> s(static_cast<size_t>(budget) + 1);
-  for (int i = 0; i <= budget; ++i) {
-    const double u = 1.0 - double(i) / double(budget);
-    s[i] = shift * u / (1.0 + (shift - 1.0) * u);
-  }
-  return s;
-}
 
 // Drops weights no graph reads (base tensors replaced by fused or merged ones).
 TensorMap used_weights(const TensorMap& all, std::initializer_list<const Graph*> fixed, const std::vector<Graph>& steps) {
@@ -44,7 +36,7 @@ TensorMap used_weights(const TensorMap& all, std::initializer_list<const Graph*>
 std::vector<Interval> step_intervals(const ModelConfig& config, const std::vector<int>& budgets) {
   std::vector<Interval> out = {{1.0, 0.0, "preview"}};
   for (int k : budgets) {
-    const std::vector<double> s = sigmas(k, config.shift);
+    const std::vector<double> s = schedule_sigmas(k, config.shift);
     for (int i = 1; i < k; ++i) {
       const bool seen = std::any_of(out.begin(), out.end(), [&](const Interval& v) { return v.t == s[i] && v.r == s[i + 1]; });
       if (!seen) out.push_back({s[i], s[i + 1], cat("K", k, ".i", i)});

@@ -1,6 +1,8 @@
 // Weight packing (the layout comment of kernels/kernels.h): a Linear weight W [n, k] becomes panels of 16 output
 // columns, F32 [panel][k][16] or BF16 [panel][k/2][16][2] (k pairs interleaved, VNNI), zero-padded past n and k.
 // Runs once at convert time, so it is written for clarity: one output element per step, in output order.
+#include <algorithm>
+
 #include "base/dtype.h"
 #include "kernels/kernels.h"
 
@@ -32,6 +34,11 @@ void pack_bf16(const float* w, int64_t n, int64_t k, uint16_t* out) {
           const int64_t col = panel * kPanel + j, kk = 2 * pair + half;
           *out++ = col < n && kk < k ? f32_to_bf16(w[col * k + kk]) : uint16_t{0};
         }
+}
+
+size_t gemm_scratch_bytes(int64_t m, int64_t k) {
+  // The row blocks of every GEMM kernel hold at most 128 rows; a buffered row is k rounded up by < 32 floats.
+  return size_t(std::min<int64_t>(m, 128)) * size_t(k + 32) * sizeof(float);
 }
 
 }  // namespace wam::kernels

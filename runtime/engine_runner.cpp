@@ -1,6 +1,7 @@
 #include "runtime/engine_runner.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cstring>
 
 #include "base/error.h"
@@ -75,14 +76,25 @@ std::vector<float> EngineSession::velocity(const std::vector<float>& x, double t
   return std::vector<float>(u, u + numel(s.output("velocity").shape));
 }
 
-CallResult EngineSession::run_fixed(const CallInputs& in, int budget) {
+CallResult EngineSession::run_fixed(const CallInputs& in, int budget, CallTimings* timings) {
   const ModelConfig& c = model_->config();
   const auto& budgets = model_->bundle().manifest().at("budgets");
   if (std::find(budgets.begin(), budgets.end(), budget) == budgets.end())
     fail("budget ", budget, " was not compiled into ", model_->bundle().path().string(), " (budgets ", budgets.dump(), ")");
+  using Clock = std::chrono::steady_clock;
+  auto ms = [](Clock::time_point start) { return std::chrono::duration<double, std::milli>(Clock::now() - start).count(); };
+  if (timings) timings->step_ms.clear();
+  auto start = Clock::now();
   run_prologue(in);
-  const Rollout rollout = run_fixed_budget([&](const std::vector<float>& x, double t, double r) { return velocity(x, t, r); },
-                                           in.noise.to_f32(), budget, c.shift);
+  if (timings) timings->prologue_ms = ms(start);
+  const Rollout rollout = run_fixed_budget(
+      [&](const std::vector<float>& x, double t, double r) {
+        const auto step_start = Clock::now();
+        std::vector<float> u = velocity(x, t, r);
+        if (timings) timings->step_ms.push_back(ms(step_start));
+        return u;
+      },
+      in.noise.to_f32(), budget, c.shift);
   const Shape shape{c.action.horizon, c.action.action_dim};
   CallResult result;
   result.action_normalized = Tensor::from_f32(shape, rollout.action_normalized);

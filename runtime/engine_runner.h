@@ -47,12 +47,18 @@ class EngineModel {
   std::vector<std::unique_ptr<Plan>> steps_;
 };
 
+// Wall time of the parts of one call, when asked for.
+struct CallTimings {
+  double prologue_ms = 0;
+  std::vector<double> step_ms;  // one per denoiser evaluation, the preview first
+};
+
 class EngineSession {
  public:
   explicit EngineSession(std::shared_ptr<const EngineModel> model);
 
   // The fixed-budget policy with preview recycling; the budget must be one the bundle was compiled for.
-  CallResult run_fixed(const CallInputs& inputs, int budget);
+  CallResult run_fixed(const CallInputs& inputs, int budget, CallTimings* timings = nullptr);
   // The parts, for tests and tools: run the prologue for `inputs`, then u(x, t, r) on the current context.
   void run_prologue(const CallInputs& inputs);
   std::vector<float> velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden = nullptr);

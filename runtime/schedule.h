@@ -5,10 +5,10 @@
 #include <string>
 #include <vector>
 
+#include "graph/schedule.h"
+
 namespace wam {
 
-// sigma_i = shift u_i / (1 + (shift - 1) u_i) with u_i = 1 - i / budget, i = 0..budget (sigma_0 = 1, sigma_K = 0).
-std::vector<double> schedule_sigmas(int budget, double shift);
 
 // u(x_t, t, r; c) of the flow map (paper Eq. 2): average velocity over [r, t] for the state x.
 using VelocityFn = std::function<std::vector<float>(const std::vector<float>& x, double t, double r)>;

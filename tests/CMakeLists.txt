@@ -63,3 +63,8 @@ wam_test(plan_test
 wam_test(bundle_test
   SOURCES runtime/bundle_test.cpp
   LIBS wam_runtime)
+
+# Its own binary: it replaces the global operator new to count allocations.
+wam_test(plan_allocation_test
+  SOURCES engine/plan_allocation_test.cpp
+  LIBS wam_runtime)

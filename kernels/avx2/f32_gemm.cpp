@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <utility>
 
+#include "kernels/avx2/epilogue.h"
 #include "kernels/avx2/f32_gemm.h"
 
 namespace wam::kernels::avx2 {
@@ -25,100 +26,6 @@ namespace {
 constexpr int kMr = 6;         // rows per tile
 constexpr int64_t kKc = 256;   // k steps per chunk: 256 x 64 B = 16 KiB of weights
 constexpr int64_t kMc = 120;   // rows per row block at most (parked: kMc x 16 floats = 7.5 KiB)
-
-// exp(x) to ~1 ulp: x = n ln2 + r, |r| <= ln2/2 (Cody-Waite), Cephes' degree-6 polynomial, and 2^n built in
-// the exponent field. x is first clamped to [-87.3, 88.3], where 2^n stays a normal float, and above 88.3 the
-// result is inf (so silu(-inf) = -inf / inf is NaN, as in the reference); max/min return their second operand
-// when one input is NaN, so x goes second and a NaN comes through.
-inline __m256 exp_ps(__m256 x) {
-  const __m256 overflow = _mm256_cmp_ps(x, _mm256_set1_ps(88.3f), _CMP_GT_OQ);
-  x = _mm256_max_ps(_mm256_set1_ps(-87.3f), x);
-  x = _mm256_min_ps(_mm256_set1_ps(88.3f), x);
-  const __m256 n = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
-                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), x);
-  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
-  __m256 p = _mm256_set1_ps(1.9875691500e-4f);
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.3981999507e-3f));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(8.3334519073e-3f));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(4.1665795894e-2f));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.6666665459e-1f));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(5.0000001201e-1f));
-  p = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
-  const __m256i e = _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23);
-  return _mm256_blendv_ps(_mm256_mul_ps(p, _mm256_castsi256_ps(e)), _mm256_set1_ps(__builtin_inff()), overflow);
-}
-
-// x * sigmoid(t) = x / (1 + exp(-t)): silu has t = x; gelu_tanh, as 1 + tanh(u) = 2 / (1 + exp(-2u)), has
-// t = 2 sqrt(2/pi) (x + 0.044715 x^3). No cancellation near 0 (unlike 1 - 2 / (exp(2u) + 1)), and the
-// division of x carries a NaN through.
-inline __m256 silu_ps(__m256 x) {
-  const __m256 e = exp_ps(_mm256_sub_ps(_mm256_setzero_ps(), x));
-  return _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.0f), e));
-}
-
-inline __m256 gelu_tanh_ps(__m256 x) {
-  constexpr float kC1 = -2.0f * 0.7978845608028654f;
-  constexpr float kC3 = kC1 * 0.044715f;
-  const __m256 t = _mm256_mul_ps(x, _mm256_fmadd_ps(_mm256_mul_ps(x, x), _mm256_set1_ps(kC3), _mm256_set1_ps(kC1)));
-  return _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.0f), exp_ps(t)));
-}
-
-// Where a tile's accumulators go once its last k chunk is done.
-struct Out {
-  const GemmArgs* args;
-  int64_t row, col;  // the tile's first row and column in C
-};
-
-// Adds the bias, applies the epilogue and stores MR x 16 accumulators (acc[r][h]: columns 8h..8h+7) to C,
-// columns below n_end only.
-template <int MR>
-inline void store_tile(const Out& out, __m256 (&acc)[MR][2]) {
-  const GemmArgs& g = *out.args;
-  const int64_t cols = std::min<int64_t>(16, g.n_end - out.col);
-  const bool full = cols == 16;
-  const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-  __m256i mask[2];
-  for (int h = 0; h < 2; ++h)
-    mask[h] = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(cols - 8 * h)), iota);
-  const auto load = [&](const float* p, int h) { return full ? _mm256_loadu_ps(p) : _mm256_maskload_ps(p, mask[h]); };
-  if (g.epilogue != Epilogue::none && g.bias) {
-    for (int h = 0; h < 2; ++h) {
-      const __m256 b = load(g.bias + out.col + 8 * h, h);
-      for (int r = 0; r < MR; ++r) acc[r][h] = _mm256_add_ps(acc[r][h], b);
-    }
-  }
-  switch (g.epilogue) {
-    case Epilogue::none:
-    case Epilogue::bias: break;
-    case Epilogue::gelu_tanh:
-      for (int r = 0; r < MR; ++r)
-        for (int h = 0; h < 2; ++h) acc[r][h] = gelu_tanh_ps(acc[r][h]);
-      break;
-    case Epilogue::silu:
-      for (int r = 0; r < MR; ++r)
-        for (int h = 0; h < 2; ++h) acc[r][h] = silu_ps(acc[r][h]);
-      break;
-    case Epilogue::gated_residual:
-      for (int h = 0; h < 2; ++h) {
-        const __m256 gate = load(g.gate + out.col + 8 * h, h);
-        for (int r = 0; r < MR; ++r) {
-          const float* res = g.residual + (out.row + r) * g.ldc + out.col + 8 * h;
-          acc[r][h] = _mm256_fmadd_ps(gate, acc[r][h], load(res, h));
-        }
-      }
-      break;
-  }
-  for (int r = 0; r < MR; ++r) {
-    float* c = g.c + (out.row + r) * g.ldc + out.col;
-    for (int h = 0; h < 2; ++h) {
-      if (full)
-        _mm256_storeu_ps(c + 8 * h, acc[r][h]);
-      else
-        _mm256_maskstore_ps(c + 8 * h, mask[h], acc[r][h]);
-    }
-  }
-}
 
 // One k chunk of one tile: MR rows of A (from a, row stride lda, k steps [0, kc)) times one panel w. Starts
 // from zero (first) or from the accumulators parked in park ([MR][16]); parks them again unless out is given,

@@ -27,6 +27,7 @@
 #include <cstdint>
 #include <utility>
 
+#include "kernels/avx512/epilogue.h"
 #include "kernels/avx512/f32_gemm.h"
 
 namespace wam::kernels::avx512 {
@@ -35,95 +36,6 @@ namespace {
 constexpr int kMr = 8;         // rows per tile
 constexpr int64_t kKc = 256;   // k steps per chunk: 256 x 2 panels x 64 B = 32 KiB of weights
 constexpr int64_t kMc = 128;   // rows per row block (the parked accumulators: kMc x 32 floats = 16 KiB)
-
-// The maskz forms with every lane set stand for the plain max/min/roundscale/scalef: GCC 12 raises a false
-// -Wmaybe-uninitialized on the plain forms' _mm512_undefined_ps pass-through once they are inlined.
-constexpr __mmask16 kAll = 0xffff;
-
-// exp(x) to ~1 ulp: x = n ln2 + r with |r| <= ln2/2 (Cody-Waite split of ln2), a degree-6 polynomial for
-// exp(r) (Cephes expf) and a scalef by 2^n, which overflows to inf and underflows to 0 by itself. The clamps
-// only keep +-inf out of the range reduction (inf - inf); max/min take their second operand when one input is
-// NaN, so x is passed second and a NaN comes through.
-inline __m512 exp_ps(__m512 x) {
-  x = _mm512_maskz_max_ps(kAll, _mm512_set1_ps(-104.0f), x);
-  x = _mm512_maskz_min_ps(kAll, _mm512_set1_ps(100.0f), x);
-  const __m512 n = _mm512_maskz_roundscale_ps(kAll, _mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
-                                              _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
-  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
-  __m512 p = _mm512_set1_ps(1.9875691500e-4f);
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
-  p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
-  return _mm512_maskz_scalef_ps(kAll, p, n);
-}
-
-// Both activations are x * sigmoid(t(x)) = x / (1 + exp(-t)): silu has t = x, and gelu_tanh, since
-// 1 + tanh(u) = 2 / (1 + exp(-2u)), has t = 2u = 2 sqrt(2/pi) (x + 0.044715 x^3). This form has no
-// cancellation near 0 (unlike 1 - 2 / (exp(2u) + 1)), and the final multiply by x carries a NaN through.
-inline __m512 silu_ps(__m512 x) {
-  const __m512 e = exp_ps(_mm512_sub_ps(_mm512_setzero_ps(), x));
-  return _mm512_div_ps(x, _mm512_add_ps(_mm512_set1_ps(1.0f), e));
-}
-
-inline __m512 gelu_tanh_ps(__m512 x) {
-  constexpr float kC1 = -2.0f * 0.7978845608028654f;
-  constexpr float kC3 = kC1 * 0.044715f;
-  const __m512 t = _mm512_mul_ps(x, _mm512_fmadd_ps(_mm512_mul_ps(x, x), _mm512_set1_ps(kC3), _mm512_set1_ps(kC1)));
-  return _mm512_div_ps(x, _mm512_add_ps(_mm512_set1_ps(1.0f), exp_ps(t)));
-}
-
-// Where a tile's accumulators go once its last k chunk is done.
-struct Out {
-  const GemmArgs* args;
-  int64_t row, col;  // the tile's first row and column in C
-};
-
-// Adds the bias, applies the epilogue and stores rows x (16 NP) accumulators to C at (out.row, out.col),
-// columns below n_end only.
-template <int MR, int NP>
-inline void store_tile(const Out& out, __m512 (&acc)[MR][NP]) {
-  const GemmArgs& g = *out.args;
-  __mmask16 mask[NP];
-  for (int p = 0; p < NP; ++p) {
-    const int64_t cols = std::clamp<int64_t>(g.n_end - out.col - 16 * p, 0, 16);
-    mask[p] = static_cast<__mmask16>((1u << cols) - 1u);
-  }
-  if (g.epilogue != Epilogue::none && g.bias) {
-    for (int p = 0; p < NP; ++p) {
-      const __m512 b = _mm512_maskz_loadu_ps(mask[p], g.bias + out.col + 16 * p);
-      for (int r = 0; r < MR; ++r) acc[r][p] = _mm512_add_ps(acc[r][p], b);
-    }
-  }
-  switch (g.epilogue) {
-    case Epilogue::none:
-    case Epilogue::bias: break;
-    case Epilogue::gelu_tanh:
-      for (int r = 0; r < MR; ++r)
-        for (int p = 0; p < NP; ++p) acc[r][p] = gelu_tanh_ps(acc[r][p]);
-      break;
-    case Epilogue::silu:
-      for (int r = 0; r < MR; ++r)
-        for (int p = 0; p < NP; ++p) acc[r][p] = silu_ps(acc[r][p]);
-      break;
-    case Epilogue::gated_residual:
-      for (int p = 0; p < NP; ++p) {
-        const __m512 gate = _mm512_maskz_loadu_ps(mask[p], g.gate + out.col + 16 * p);
-        for (int r = 0; r < MR; ++r) {
-          const float* res = g.residual + (out.row + r) * g.ldc + out.col + 16 * p;
-          acc[r][p] = _mm512_fmadd_ps(gate, acc[r][p], _mm512_maskz_loadu_ps(mask[p], res));
-        }
-      }
-      break;
-  }
-  for (int r = 0; r < MR; ++r) {
-    float* c = g.c + (out.row + r) * g.ldc + out.col;
-    for (int p = 0; p < NP; ++p) _mm512_mask_storeu_ps(c + 16 * p, mask[p], acc[r][p]);
-  }
-}
 
 // One k chunk of one tile: MR rows of A (from a, row stride lda, k steps [0, kc)) times NP panels of the
 // weight (w, panel stride wps floats). Starts from zero (first) or from the parked accumulators in park

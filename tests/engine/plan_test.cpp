@@ -40,8 +40,14 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   const TensorMap context = run_plan(*prologue, pro_in, arena, pool);
   const TensorMap context_ref = run_reference(m.prologue, m.weights, pro_in);
   for (const auto& [name, t] : context_ref) EXPECT_TRUE(all_close(context.at(name), t, atol, rtol)) << name;
-  EXPECT_LE(prologue->stats().arena_bytes, prologue->stats().naive_bytes);
-  EXPECT_GE(prologue->stats().arena_bytes, prologue->stats().lower_bound_bytes);
+  // The planner's target on the real plans: arena <= 1.05 x the largest simultaneously-live total. The tiny
+  // preset's buffers are a few hundred bytes, where 64-byte alignment alone costs more than 5%: bounds only.
+  const double target = c.preset == "tiny" ? 2.0 : 1.05;
+  auto planned_well = [&](const Plan& p) {
+    return p.stats().arena_bytes >= p.stats().lower_bound_bytes && p.stats().arena_bytes <= p.stats().naive_bytes &&
+           double(p.stats().arena_bytes) <= target * double(p.stats().lower_bound_bytes);
+  };
+  EXPECT_TRUE(planned_well(*prologue));
 
   TensorMap step_in = context_ref;
   step_in["x"] = f.inputs.noise;
@@ -51,6 +57,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   for (size_t i = 0; i < m.steps.size(); ++i) {
     auto step = Plan::build(m.steps[i], weights, options);
     EXPECT_EQ(step->external_inputs().size(), context_ref.size());
+    EXPECT_TRUE(planned_well(*step)) << m.intervals[i].label;
     const TensorMap got = run_plan(*step, step_in, arena, pool);
     const TensorMap want = run_reference(m.steps[i], m.weights, step_in);
     for (const char* out : {"velocity", "hidden"})
@@ -64,6 +71,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
                               {"text", f.inputs.text}, {"text_mask", f.inputs.text_mask}};
   options.external_inputs.clear();
   auto scheduler = Plan::build(m.scheduler, weights, options);
+  EXPECT_TRUE(planned_well(*scheduler));
   const TensorMap got = run_plan(*scheduler, sched_in, arena, pool);
   const TensorMap want = run_reference(m.scheduler, m.weights, sched_in);
   for (const char* out : {"risk", "benefit"}) EXPECT_TRUE(all_close(got.at(out), want.at(out), atol, rtol)) << out;
