@@ -5,9 +5,11 @@
 
 #include <cmath>
 #include <filesystem>
+#include <functional>
 #include <string>
 #include <vector>
 
+#include "base/error.h"
 #include "base/tensor.h"
 
 namespace wam::testing {
@@ -54,6 +56,22 @@ inline ::testing::AssertionResult all_close(const std::vector<float>& a, const s
 inline ::testing::AssertionResult all_close(const Tensor& a, const Tensor& b, double atol, double rtol) {
   if (a.shape() != b.shape()) return ::testing::AssertionFailure() << "shapes differ: " << shape_str(a.shape()) << " vs " << shape_str(b.shape());
   return all_close(a.to_f32(), b.to_f32(), atol, rtol);
+}
+
+// Runs `body`, which must throw wam::Error whose message contains every one of `parts`.
+inline ::testing::AssertionResult throws_with(const std::function<void()>& body, const std::vector<std::string>& parts) {
+  try {
+    body();
+  } catch (const Error& e) {
+    const std::string message = e.what();
+    for (const std::string& p : parts)
+      if (message.find(p) == std::string::npos)
+        return ::testing::AssertionFailure() << "message '" << message << "' lacks '" << p << "'";
+    return ::testing::AssertionSuccess();
+  } catch (const std::exception& e) {
+    return ::testing::AssertionFailure() << "threw a non-wam::Error: " << e.what();
+  }
+  return ::testing::AssertionFailure() << "did not throw";
 }
 
 // The fp32 tolerance of DESIGN.md.

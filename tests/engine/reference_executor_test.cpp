@@ -17,6 +17,8 @@
 namespace wam {
 namespace {
 
+using testing::throws_with;
+
 using testing::all_close;
 
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
@@ -68,21 +70,6 @@ struct Case {
   // One node on the given inputs.
   Tensor op(Op op, std::vector<ValueId> in, Attrs attrs = {}) { return run(node(op, "y", std::move(in), std::move(attrs))); }
 };
-
-::testing::AssertionResult throws_naming(const std::function<void()>& body, const std::vector<std::string>& parts) {
-  try {
-    body();
-  } catch (const Error& e) {
-    const std::string message = e.what();
-    for (const std::string& p : parts)
-      if (message.find(p) == std::string::npos)
-        return ::testing::AssertionFailure() << "message '" << message << "' lacks '" << p << "'";
-    return ::testing::AssertionSuccess();
-  } catch (const std::exception& e) {
-    return ::testing::AssertionFailure() << "threw a non-wam::Error: " << e.what();
-  }
-  return ::testing::AssertionFailure() << "did not throw";
-}
 
 // ---- Linear ----
 
@@ -619,30 +606,30 @@ TEST_F(ReferenceBinding, ValidBindingsRun) {
 
 TEST_F(ReferenceBinding, MissingWeight) {
   weights.clear();
-  EXPECT_TRUE(throws_naming([&] { run_reference(g, weights, inputs); }, {"bindings", "weight", "'proj.weight'", "not bound"}));
+  EXPECT_TRUE(throws_with([&] { run_reference(g, weights, inputs); }, {"bindings", "weight", "'proj.weight'", "not bound"}));
 }
 
 TEST_F(ReferenceBinding, WrongWeightShape) {
   weights["proj.weight"] = f32({3, 4}, iota(12));
-  EXPECT_TRUE(throws_naming([&] { run_reference(g, weights, inputs); }, {"bindings", "'proj.weight'", "[3, 4]", "expected [4, 3]"}));
+  EXPECT_TRUE(throws_with([&] { run_reference(g, weights, inputs); }, {"bindings", "'proj.weight'", "[3, 4]", "expected [4, 3]"}));
 }
 
 TEST_F(ReferenceBinding, MissingInput) {
   inputs.erase("m");
-  EXPECT_TRUE(throws_naming([&] { run_reference(g, weights, inputs); }, {"bindings", "input", "'m'", "not bound"}));
+  EXPECT_TRUE(throws_with([&] { run_reference(g, weights, inputs); }, {"bindings", "input", "'m'", "not bound"}));
 }
 
 TEST_F(ReferenceBinding, WrongInputShape) {
   inputs["x"] = f32({3, 2}, iota(6));
-  EXPECT_TRUE(throws_naming([&] { run_reference(g, weights, inputs); }, {"bindings", "'x'", "[3, 2]", "expected [2, 3]"}));
+  EXPECT_TRUE(throws_with([&] { run_reference(g, weights, inputs); }, {"bindings", "'x'", "[3, 2]", "expected [2, 3]"}));
 }
 
 TEST_F(ReferenceBinding, WrongInputDtype) {
   inputs["m"] = f32({2}, {1, 1});
-  EXPECT_TRUE(throws_naming([&] { run_reference(g, weights, inputs); }, {"bindings", "'m'", "F32", "expected U8"}));
+  EXPECT_TRUE(throws_with([&] { run_reference(g, weights, inputs); }, {"bindings", "'m'", "F32", "expected U8"}));
   inputs["m"] = u8({2}, {1, 1});
   inputs["x"] = u8({2, 3}, {1, 2, 3, 4, 5, 6});
-  EXPECT_TRUE(throws_naming([&] { run_reference(g, weights, inputs); }, {"bindings", "'x'", "U8", "expected F32"}));
+  EXPECT_TRUE(throws_with([&] { run_reference(g, weights, inputs); }, {"bindings", "'x'", "U8", "expected F32"}));
 }
 
 TEST_F(ReferenceBinding, WeightsMayBeAnyFloatDtype) {

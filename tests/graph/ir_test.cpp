@@ -8,32 +8,14 @@
 #include <vector>
 
 #include "base/error.h"
+#include "tests/test_util.h"
 #include "graph/ir.h"
 
 namespace wam {
 namespace {
 
-// Runs `body`, which must throw wam::Error whose message contains every one of `parts`.
-::testing::AssertionResult throws_with(const std::function<void()>& body, const std::vector<std::string>& parts) {
-  try {
-    body();
-  } catch (const Error& e) {
-    const std::string message = e.what();
-    for (const std::string& p : parts)
-      if (message.find(p) == std::string::npos)
-        return ::testing::AssertionFailure() << "message '" << message << "' lacks '" << p << "'";
-    return ::testing::AssertionSuccess();
-  } catch (const std::exception& e) {
-    return ::testing::AssertionFailure() << "threw a non-wam::Error: " << e.what();
-  }
-  return ::testing::AssertionFailure() << "did not throw";
-}
+using testing::throws_with;
 
-constexpr int kOpCount = 0
-#define WAM_OP(name, min_inputs, max_inputs, summary) +1
-#include "graph/ops.def"
-#undef WAM_OP
-    ;
 
 // Shape inference in more detail, per op family.
 class ShapeInference : public ::testing::Test {

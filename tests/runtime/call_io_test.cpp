@@ -8,26 +8,14 @@
 #include <vector>
 
 #include "base/error.h"
+#include "tests/test_util.h"
 #include "importer/synth.h"
 #include "runtime/call_io.h"
 
 namespace wam {
 namespace {
 
-::testing::AssertionResult throws_with(const std::function<void()>& body, const std::vector<std::string>& parts) {
-  try {
-    body();
-  } catch (const Error& e) {
-    const std::string message = e.what();
-    for (const std::string& p : parts)
-      if (message.find(p) == std::string::npos)
-        return ::testing::AssertionFailure() << "message '" << message << "' lacks '" << p << "'";
-    return ::testing::AssertionSuccess();
-  } catch (const std::exception& e) {
-    return ::testing::AssertionFailure() << "threw a non-wam::Error: " << e.what();
-  }
-  return ::testing::AssertionFailure() << "did not throw";
-}
+using testing::throws_with;
 
 std::vector<uint8_t> bytes(const Tensor& t) {
   const uint8_t* p = t.data_as<uint8_t>();

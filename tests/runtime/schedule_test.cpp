@@ -13,22 +13,9 @@
 namespace wam {
 namespace {
 
-using testing::all_close;
+using testing::throws_with;
 
-::testing::AssertionResult throws_with(const std::function<void()>& body, const std::vector<std::string>& parts) {
-  try {
-    body();
-  } catch (const Error& e) {
-    const std::string message = e.what();
-    for (const std::string& p : parts)
-      if (message.find(p) == std::string::npos)
-        return ::testing::AssertionFailure() << "message '" << message << "' lacks '" << p << "'";
-    return ::testing::AssertionSuccess();
-  } catch (const std::exception& e) {
-    return ::testing::AssertionFailure() << "threw a non-wam::Error: " << e.what();
-  }
-  return ::testing::AssertionFailure() << "did not throw";
-}
+using testing::all_close;
 
 // ---- schedule_sigmas ----
 

@@ -13,28 +13,15 @@
 #include <vector>
 
 #include "base/error.h"
+#include "tests/test_util.h"
 #include "graph/passes/memory_plan.h"
 
 namespace wam {
 namespace {
 
-constexpr size_t kA = MemoryPlanner::kAlignment;
+using testing::throws_with;
 
-// Runs `body`, which must throw wam::Error whose message contains every one of `parts`.
-::testing::AssertionResult throws_with(const std::function<void()>& body, const std::vector<std::string>& parts) {
-  try {
-    body();
-  } catch (const Error& e) {
-    const std::string message = e.what();
-    for (const std::string& p : parts)
-      if (message.find(p) == std::string::npos)
-        return ::testing::AssertionFailure() << "message '" << message << "' lacks '" << p << "'";
-    return ::testing::AssertionSuccess();
-  } catch (const std::exception& e) {
-    return ::testing::AssertionFailure() << "threw a non-wam::Error: " << e.what();
-  }
-  return ::testing::AssertionFailure() << "did not throw";
-}
+constexpr size_t kA = MemoryPlanner::kAlignment;
 
 // Plans and requires a sound plan; the reason and the dump on failure.
 ::testing::AssertionResult plans_soundly(MemoryPlanner& planner) {
