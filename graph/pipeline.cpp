@@ -63,7 +63,7 @@ bool same_structure(const Graph& a, const Graph& b) {
 }
 
 CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs, const TensorMap& weights,
-                            const CompileOptions& options, const Evaluator& evaluate) {
+                            const CompileOptions& options, const Evaluator& evaluate, const ModelGraphs* teacher) {
   CompiledModel m;
   TensorMap all = weights;
   PassContext ctx;
@@ -104,7 +104,24 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
   run_cse(m.scheduler, ctx);
   run_fusion(m.scheduler, ctx);
 
-  m.weights = used_weights(all, {&prologue, &m.scheduler}, m.steps);
+  // 6. The teacher, from the same weights: hoisted and fused, with t left as an input.
+  if (options.keep_lora && teacher) {
+    CompiledTeacher t{teacher->prologue, teacher->step};
+    PassContext tctx = ctx;
+    tctx.report.clear();
+    run_hoisting(t.prologue, t.step, tctx);
+    for (Graph* g : {&t.prologue, &t.step}) {
+      run_constant_folding(*g, tctx);
+      run_dead_code_elimination(*g, tctx);
+      run_cse(*g, tctx);
+      run_fusion(*g, tctx);
+    }
+    m.teacher = std::move(t);
+  }
+
+  std::vector<Graph> step_like = m.steps;
+  if (m.teacher) step_like.push_back(m.teacher->step), step_like.push_back(m.teacher->prologue);
+  m.weights = used_weights(all, {&prologue, &m.scheduler}, step_like);
   m.prologue = std::move(prologue);
   m.report = ctx.report;
   m.report["intervals"] = static_cast<int64_t>(m.intervals.size());

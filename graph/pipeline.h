@@ -5,6 +5,7 @@
 #pragma once
 
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -26,6 +27,13 @@ struct Interval {
 };
 std::vector<Interval> step_intervals(const ModelConfig& config, const std::vector<int>& budgets);
 
+// The teacher (the base model: no adapters, no interval branch) for the offline labels: its step takes t as
+// an input (a reference solver evaluates it anywhere), so nothing is folded per interval.
+struct CompiledTeacher {
+  Graph prologue{"teacher_prologue"};
+  Graph step{"teacher_step"};
+};
+
 struct CompiledModel {
   Graph prologue{"prologue"};
   std::vector<Interval> intervals;
@@ -33,12 +41,15 @@ struct CompiledModel {
   Graph scheduler{"scheduler"};
   TensorMap weights;         // every weight the graphs read (base, LoRA-fused, merged), by name
   std::map<std::string, int64_t> report;
+  std::optional<CompiledTeacher> teacher;  // with keep_lora and teacher graphs given
 };
 
 // `weights` must hold every weight of `graphs`, the scheduler's included (Export::all_weights()). Each
 // stage's effect is in `report`.
+// With options.keep_lora, `teacher` (the builder's teacher graphs) is compiled too: the base weights stay in
+// the bundle beside the side paths, so one file serves student and teacher.
 CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs, const TensorMap& weights,
-                            const CompileOptions& options, const Evaluator& evaluate);
+                            const CompileOptions& options, const Evaluator& evaluate, const ModelGraphs* teacher = nullptr);
 
 // True if two graphs have the same nodes, attributes, value shapes and weights (constants may differ).
 bool same_structure(const Graph& a, const Graph& b);

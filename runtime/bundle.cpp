@@ -76,13 +76,16 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
     return f;
   }();
   say("compiling: LoRA fusion, hoisting, per-interval folding, fusion");
+  const ModelGraphs teacher = ex.teacher_graphs();
   const CompiledModel m = compile_model(ex.config, graphs, ex.all_weights(), co,
-                                        [](const Graph& g, const TensorMap& w, const TensorMap& in) { return run_reference(g, w, in); });
+                                        [](const Graph& g, const TensorMap& w, const TensorMap& in) { return run_reference(g, w, in); },
+                                        options.keep_lora ? &teacher : nullptr);
   say(cat("compiled ", m.steps.size(), " step intervals; LoRA applied ", m.report.count("lora.applied") ? m.report.at("lora.applied") : 0));
 
   // Tensors: packed GEMM weights, plain weights, constants (deduplicated by content).
   std::vector<const Graph*> all_graphs = {&m.prologue, &m.scheduler};
   for (const Graph& s : m.steps) all_graphs.push_back(&s);
+  if (m.teacher) all_graphs.push_back(&m.teacher->prologue), all_graphs.push_back(&m.teacher->step);
   const std::set<std::string> packed = gemm_weights(all_graphs);
   std::vector<TensorSpec> specs;
   std::vector<std::function<void(std::vector<std::byte>&)>> fills;
@@ -157,6 +160,9 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
                                {"scheduler", graph_to_json(m.scheduler, constant_tensor(m.scheduler))}}},
                    {"weights", weight_index},
                    {"report", report}};
+  if (m.teacher)
+    manifest["graphs"]["teacher"] = {{"prologue", graph_to_json(m.teacher->prologue, constant_tensor(m.teacher->prologue))},
+                                     {"step", graph_to_json(m.teacher->step, constant_tensor(m.teacher->step))}};
   const std::string text = manifest.dump();
   say(cat("writing ", out.string(), ": ", specs.size(), " tensors, ", (weight_bytes + constant_bytes) >> 20, " MiB"));
   uint64_t total = weight_bytes + constant_bytes, done = 0;
@@ -249,8 +255,13 @@ Bundle Bundle::open(const fs::path& path) {
           }
         b.steps_.push_back(graph_from_json(step, constant));
       }
+      if (graphs.contains("teacher")) {
+        b.teacher_prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("teacher").at("prologue"), constant));
+        b.teacher_step_ = std::make_unique<Graph>(graph_from_json(graphs.at("teacher").at("step"), constant));
+      }
       // Every weight a graph reads is in the index with the graph's shape.
       std::vector<const Graph*> all = {b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};
+      if (b.teacher_step_) all.push_back(b.teacher_prologue_.get()), all.push_back(b.teacher_step_.get());
       for (const Graph* g : all)
         for (ValueId id : g->weights()) {
           const Value& v = g->value(id);

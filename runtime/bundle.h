@@ -4,7 +4,8 @@
 //   wam.format          "anystep-wam-bundle"
 //   wam.format_version  "1"
 //   wam.manifest        JSON: family, config, stats, gemm dtype, budgets, intervals, the compiled graphs
-//                       (prologue, one step structure with a constant index per interval, scheduler),
+//                       (prologue, one step structure with a constant index per interval, scheduler, and
+//                       with --keep-lora the teacher's prologue and step),
 //                       the weight index (packed or plain, shape) and the compiler's report
 //   wam.manifest_fnv1a  a checksum of the manifest text, so a modified manifest is detected at load
 // Loading maps the file read-only, checks the format version and the checksum, rebuilds every graph through
@@ -52,6 +53,10 @@ class Bundle {
   const Graph& scheduler() const { return *scheduler_; }
   const std::vector<Interval>& intervals() const { return intervals_; }
   const Graph& step(size_t interval) const { return steps_.at(interval); }
+  // The teacher (bundles converted with --keep-lora): its prologue, and its step with t and r inputs.
+  bool has_teacher() const { return teacher_step_ != nullptr; }
+  const Graph& teacher_prologue() const { return *teacher_prologue_; }
+  const Graph& teacher_step() const { return *teacher_step_; }
   const TensorMap& plain_weights() const { return plain_; }    // F32, borrowed from the mapping
   const TensorMap& packed_weights() const { return packed_; }  // packed GEMM weights, borrowed
   const nlohmann::json& manifest() const { return manifest_; }
@@ -64,7 +69,7 @@ class Bundle {
   ModelConfig config_;
   NormStats stats_;
   DType gemm_dtype_ = DType::F32;
-  std::unique_ptr<Graph> prologue_, scheduler_;
+  std::unique_ptr<Graph> prologue_, scheduler_, teacher_prologue_, teacher_step_;
   std::vector<Interval> intervals_;
   std::vector<Graph> steps_;
   TensorMap plain_, packed_;

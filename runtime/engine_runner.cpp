@@ -20,7 +20,23 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
   model->scheduler_ = Plan::build(b.scheduler(), *model->weights_, po);
   for (const auto& [name, slot] : model->prologue_->outputs()) po.external_inputs.push_back(name);
   for (size_t i = 0; i < b.intervals().size(); ++i) model->steps_.push_back(Plan::build(b.step(i), *model->weights_, po));
+  if (b.has_teacher()) {
+    PlanOptions to{b.gemm_dtype(), model->isa_, options.threads, {}};
+    model->teacher_prologue_ = Plan::build(b.teacher_prologue(), *model->weights_, to);
+    for (const auto& [name, slot] : model->teacher_prologue_->outputs()) to.external_inputs.push_back(name);
+    model->teacher_step_ = Plan::build(b.teacher_step(), *model->weights_, to);
+  }
   return model;
+}
+
+const Plan& EngineModel::teacher_prologue() const {
+  if (!teacher_prologue_) fail(bundle_.path().string(), ": has no teacher (convert the export with --keep-lora)");
+  return *teacher_prologue_;
+}
+
+const Plan& EngineModel::teacher_step() const {
+  if (!teacher_step_) fail(bundle_.path().string(), ": has no teacher (convert the export with --keep-lora)");
+  return *teacher_step_;
 }
 
 size_t EngineModel::interval_index(double t, double r) const {
@@ -46,10 +62,8 @@ EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(
     externals_.push_back(context_.data() + model_->prologue().output(name).offset);
 }
 
-void EngineSession::run_prologue(const CallInputs& in) {
+void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const CallInputs& in) const {
   const ModelConfig& c = model_->config();
-  const Plan& p = model_->prologue();
-  std::byte* arena = context_.data();
   auto put = [&](const std::string& name, const void* data) { std::memcpy(arena + p.input(name).offset, data, p.input(name).bytes()); };
   put("text", in.text.data());
   put("obs_latent", in.obs_latent.data());
@@ -58,7 +72,37 @@ void EngineSession::run_prologue(const CallInputs& in) {
   uint8_t* mask = reinterpret_cast<uint8_t*>(arena + p.input("context_mask").offset);
   std::memcpy(mask, in.text_mask.data(), size_t(c.text_len));
   mask[c.text_len] = 1;  // the proprio token
-  p.run(arena, context_.scratch(), pool_);
+}
+
+void EngineSession::run_prologue(const CallInputs& in) {
+  const Plan& p = model_->prologue();
+  write_prologue_inputs(p, context_.data(), in);
+  p.run(context_.data(), context_.scratch(), pool_);
+}
+
+void EngineSession::run_teacher_prologue(const CallInputs& in) {
+  const Plan& p = model_->teacher_prologue();
+  teacher_context_.reserve(p.arena_bytes(), std::max(p.scratch_floats_per_thread(), model_->teacher_step().scratch_floats_per_thread()) * size_t(pool_.threads()));
+  write_prologue_inputs(p, teacher_context_.data(), in);
+  p.run(teacher_context_.data(), teacher_context_.scratch(), pool_);
+}
+
+std::vector<float> EngineSession::teacher_velocity(const std::vector<float>& x, double t) {
+  const Plan& s = model_->teacher_step();
+  const Plan& p = model_->teacher_prologue();
+  work_.reserve(s.arena_bytes(), s.scratch_floats_per_thread() * size_t(pool_.threads()));
+  std::vector<const void*> externals;
+  for (const std::string& name : s.external_inputs()) externals.push_back(teacher_context_.data() + p.output(name).offset);
+  std::byte* arena = work_.data();
+  const float tr[1] = {float(t)};
+  std::memcpy(arena + s.input("x").offset, x.data(), s.input("x").bytes());
+  std::memcpy(arena + s.input("t").offset, tr, sizeof tr);
+  if (s.inputs().count("r")) std::memcpy(arena + s.input("r").offset, tr, sizeof tr);  // the teacher ignores r
+  std::memcpy(arena + s.input("context_mask").offset, teacher_context_.data() + p.input("context_mask").offset,
+              s.input("context_mask").bytes());
+  s.run(arena, work_.scratch(), pool_, externals.data());
+  const float* u = reinterpret_cast<const float*>(arena + s.output("velocity").offset);
+  return std::vector<float>(u, u + numel(s.output("velocity").shape));
 }
 
 std::vector<float> EngineSession::velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden) {

@@ -33,6 +33,9 @@ class EngineModel {
   const Plan& prologue() const { return *prologue_; }
   const Plan& scheduler() const { return *scheduler_; }
   const Plan& step(size_t interval) const { return *steps_.at(interval); }
+  bool has_teacher() const { return teacher_step_ != nullptr; }
+  const Plan& teacher_prologue() const;  // throw wam::Error for a bundle without a teacher
+  const Plan& teacher_step() const;
   size_t step_count() const { return steps_.size(); }
   // The plan of the interval (t, r); throws wam::Error if the bundle was compiled without it.
   size_t interval_index(double t, double r) const;
@@ -43,7 +46,7 @@ class EngineModel {
   kernels::Isa isa_ = kernels::Isa::portable;
   int threads_ = 1;
   std::unique_ptr<WeightStorePacked> weights_;
-  std::unique_ptr<Plan> prologue_, scheduler_;
+  std::unique_ptr<Plan> prologue_, scheduler_, teacher_prologue_, teacher_step_;
   std::vector<std::unique_ptr<Plan>> steps_;
 };
 
@@ -62,11 +65,15 @@ class EngineSession {
   // The parts, for tests and tools: run the prologue for `inputs`, then u(x, t, r) on the current context.
   void run_prologue(const CallInputs& inputs);
   std::vector<float> velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden = nullptr);
+  // The teacher's instantaneous velocity v(x, t) (bundles converted with --keep-lora), after its prologue.
+  void run_teacher_prologue(const CallInputs& inputs);
+  std::vector<float> teacher_velocity(const std::vector<float>& x, double t);
 
  private:
   std::shared_ptr<const EngineModel> model_;
   ThreadPool pool_;
-  Arena context_, work_;
+  Arena context_, work_, teacher_context_;
+  void write_prologue_inputs(const Plan& prologue, std::byte* arena, const CallInputs& inputs) const;
   std::vector<const void*> externals_;  // the step plans' external inputs, in the prologue's arena
 };
 

@@ -129,5 +129,36 @@ TEST_F(BundleTest, RejectsABudgetNotCompiledIn) {
   EXPECT_THAT(error_of([&] { session.run_fixed(in, 4); }), HasSubstr("budget 4 was not compiled into"));
 }
 
+// --keep-lora keeps the side paths (same actions as the fused bundle) and adds the teacher, whose velocity
+// equals the reference executor's teacher on the export.
+TEST_F(BundleTest, KeepLoraBundleServesStudentAndTeacher) {
+  ConvertOptions keep;
+  keep.keep_lora = true;
+  keep.budgets = {1, 4};
+  convert_export(dir_ / "export", dir_ / "keep.wamb", keep);
+  ConvertOptions fused;
+  fused.budgets = {1, 4};
+  convert_export(dir_ / "export", dir_ / "fused.wamb", fused);
+  EXPECT_TRUE(Bundle::open(dir_ / "keep.wamb").has_teacher());
+  EXPECT_FALSE(Bundle::open(dir_ / "fused.wamb").has_teacher());
+
+  const Export ex = load_export(dir_ / "export");
+  TensorMap generated;
+  const CallInputs in = complete_inputs(ex.config, {}, 9, generated);
+  EngineSession keep_session(EngineModel::load(dir_ / "keep.wamb", EngineOptions{std::nullopt, 2}));
+  EngineSession fused_session(EngineModel::load(dir_ / "fused.wamb", EngineOptions{std::nullopt, 2}));
+  EXPECT_TRUE(all_close(keep_session.run_fixed(in, 4).action_normalized, fused_session.run_fixed(in, 4).action_normalized,
+                        testing::kAtol, testing::kRtol));
+
+  const ReferenceRunner teacher(ex, /*teacher=*/true);
+  const TensorMap context = teacher.prologue(in);
+  keep_session.run_teacher_prologue(in);
+  for (double t : {1.0, 0.6, 0.05}) {
+    const std::vector<float> x = in.noise.to_f32();
+    EXPECT_TRUE(all_close(keep_session.teacher_velocity(x, t), teacher.velocity(context, x, t, t), testing::kAtol, testing::kRtol)) << t;
+  }
+  EXPECT_THAT(error_of([&] { fused_session.run_teacher_prologue(in); }), HasSubstr("has no teacher"));
+}
+
 }  // namespace
 }  // namespace wam
