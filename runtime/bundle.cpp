@@ -6,6 +6,7 @@
 
 #include "base/error.h"
 #include "base/random.h"
+#include "engine/plan.h"
 #include "engine/reference_executor.h"
 #include "graph/serialize.h"
 #include "importer/config.h"
@@ -60,21 +61,7 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
     if (std::find(ex.config.budgets.begin(), ex.config.budgets.end(), k) == ex.config.budgets.end())
       fail("--budgets: ", k, " is not one of the export's budgets");
   const ModelGraphs graphs = ex.student_graphs();
-  const auto flops_before = [&] {
-    int64_t f = 0;
-    for (const Node& n : graphs.step.nodes()) {
-      const Value& out_value = graphs.step.value(n.output);
-      if (gemm_op(n.op)) {
-        const Shape& w = graphs.step.value(n.inputs[1]).shape;
-        f += 2 * (numel(out_value.shape) / w[0]) * numel(w);
-      } else if (n.op == Op::Attention) {
-        f += 4 * graphs.step.value(n.inputs[0]).shape[0] * graphs.step.value(n.inputs[1]).shape[0] * graphs.step.value(n.inputs[0]).shape[1];
-      } else {
-        f += numel(out_value.shape);
-      }
-    }
-    return f;
-  }();
+  const int64_t flops_before = graph_flops(graphs.step);  // the builder's step, before any pass
   say("compiling: LoRA fusion, hoisting, per-interval folding, fusion");
   const ModelGraphs teacher = ex.teacher_graphs();
   const CompiledModel m = compile_model(ex.config, graphs, ex.all_weights(), co,

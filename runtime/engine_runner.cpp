@@ -139,15 +139,7 @@ CallResult EngineSession::run_fixed(const CallInputs& in, int budget, CallTiming
         return u;
       },
       in.noise.to_f32(), budget, c.shift);
-  const Shape shape{c.action.horizon, c.action.action_dim};
-  CallResult result;
-  result.action_normalized = Tensor::from_f32(shape, rollout.action_normalized);
-  result.preview = Tensor::from_f32(shape, rollout.preview);
-  result.action = Tensor::from_f32(shape, denormalize_action(rollout.action_normalized, model_->bundle().stats().action_mean,
-                                                             model_->bundle().stats().action_std, c.action.action_dim));
-  result.budget = budget;
-  result.evaluations = rollout.evaluations;
-  return result;
+  return call_result(rollout, budget, c, model_->bundle().stats());
 }
 
 }  // namespace wam

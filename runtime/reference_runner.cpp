@@ -4,6 +4,17 @@
 
 namespace wam {
 
+CallResult call_result(const Rollout& rollout, int budget, const ModelConfig& c, const NormStats& stats) {
+  const Shape shape{c.action.horizon, c.action.action_dim};
+  CallResult result;
+  result.action_normalized = Tensor::from_f32(shape, rollout.action_normalized);
+  result.preview = Tensor::from_f32(shape, rollout.preview);
+  result.action = Tensor::from_f32(shape, denormalize_action(rollout.action_normalized, stats.action_mean, stats.action_std, c.action.action_dim));
+  result.budget = budget;
+  result.evaluations = rollout.evaluations;
+  return result;
+}
+
 ReferenceRunner::ReferenceRunner(const Export& model, bool teacher)
     : model_(model), graphs_(teacher ? model.teacher_graphs() : model.student_graphs()) {}
 
@@ -42,15 +53,7 @@ CallResult ReferenceRunner::run_fixed(const CallInputs& in, int budget) const {
   const Rollout rollout = run_fixed_budget(
       [&](const std::vector<float>& x, double t, double r) { return velocity(context, x, t, r); },
       in.noise.to_f32(), budget, c.shift);
-  const Shape shape{c.action.horizon, c.action.action_dim};
-  CallResult result;
-  result.action_normalized = Tensor::from_f32(shape, rollout.action_normalized);
-  result.preview = Tensor::from_f32(shape, rollout.preview);
-  result.action = Tensor::from_f32(shape, denormalize_action(rollout.action_normalized, model_.stats.action_mean,
-                                                             model_.stats.action_std, c.action.action_dim));
-  result.budget = budget;
-  result.evaluations = rollout.evaluations;
-  return result;
+  return call_result(rollout, budget, c, model_.stats);
 }
 
 }  // namespace wam

@@ -15,6 +15,9 @@ struct CallResult {
   int evaluations = 0;
 };
 
+// The outputs of a call from its rollout: x0 and the preview as [H, A], the action denormalized with `stats`.
+CallResult call_result(const Rollout& rollout, int budget, const ModelConfig& config, const NormStats& stats);
+
 class ReferenceRunner {
  public:
   // `teacher`: the base model without adapters and interval branch (instantaneous velocity).
