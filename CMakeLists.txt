@@ -21,8 +21,15 @@ endif()
 find_package(Threads REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
+include(cmake/opencv.cmake)
 
-include_directories(${CMAKE_SOURCE_DIR})
+include_directories(${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
+
+# libFuzzer targets in fuzz/ (scripts/fuzz builds and runs them): clang only; instruments every library.
+option(WAM_FUZZ "Build the libFuzzer targets in fuzz/ (clang; the whole build gets ASan + UBSan)" OFF)
+if(WAM_FUZZ)
+  include(fuzz/instrument.cmake)
+endif()
 
 add_subdirectory(base)
 add_subdirectory(importer)
@@ -31,6 +38,9 @@ add_subdirectory(kernels)
 add_subdirectory(engine)
 add_subdirectory(runtime)
 add_subdirectory(tools)
+if(WAM_FUZZ)
+  add_subdirectory(fuzz)
+endif()
 
 include(CTest)
 if(BUILD_TESTING)

@@ -8,12 +8,10 @@
 #include <string>
 #include <utility>
 
+#include "wam/error.h"  // the class itself: public, the embedding API throws it
+
 namespace wam {
 
-class Error : public std::runtime_error {
- public:
-  explicit Error(const std::string& message) : std::runtime_error(message) {}
-};
 
 // Concatenates anything streamable into one string: cat("tensor ", name, ": shape ", 3).
 template <class... Args>

@@ -9,6 +9,10 @@ foreach(target gemm_bench attention_bench)
   target_link_libraries(${target} PRIVATE wam_kernels wam_engine benchmark::benchmark)
 endforeach()
 
+# What the profiler costs on a bundle's plan, with and without it (docs/profiler.md). A plain program.
+add_executable(profiler_overhead profiler_overhead.cpp)
+target_link_libraries(profiler_overhead PRIVATE wam_runtime CLI11::CLI11)
+
 # The peers get what they would get in a real build for this machine: the Eigen GEMM is a header template, so
 # its translation unit is compiled for the host (-march=native) with OpenMP (Eigen::setNbThreads needs it). The
 # rest of the bench is compiled like the engine (no -march); the FMA peak probe uses target attributes.

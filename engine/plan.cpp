@@ -6,6 +6,7 @@
 #include <cstring>
 
 #include "base/error.h"
+#include "engine/profiler.h"
 #include "graph/passes/memory_plan.h"
 
 namespace wam {
@@ -77,6 +78,8 @@ struct Operand {
 
 struct Plan::Step {
   Op op;
+  std::string name;   // the node's, for the profiler (the Plan owns it, so its c_str() outlives the events)
+  int64_t flops = 0;  // node_flops
   Attrs attrs;
   std::vector<Operand> in;
   Operand out;
@@ -128,6 +131,38 @@ bool elementwise_in_place(Op op) {
     default:
       return false;
   }
+}
+
+// The profiler's op event of step `s` over [begin, end].
+ProfileEvent op_event(const Plan::Step& s, const std::string& plan, int64_t begin, int64_t end) {
+  ProfileEvent e;
+  e.kind = ProfileKind::op;
+  e.name = s.name.c_str();
+  e.detail = op_name(s.op).data();  // op_name views a string literal, so it is null-terminated
+  e.plan = plan.c_str();
+  e.begin_ns = begin, e.end_ns = end;
+  e.flops = s.flops;
+  return e;
+}
+
+// pool.parallel_for_aligned, and with a profiler, when the work really splits, the chunks pool workers ran
+// recorded on their tracks. The caller's chunks are inside its op event already; not timing them keeps two
+// clock reads per chunk off the caller's path.
+template <class F>
+void parallel(ThreadPool& pool, Profiler* profiler, const Plan::Step& s, const std::string& plan, int64_t count, int64_t grain,
+              F&& body) {
+  if (!profiler || pool.threads() == 1 || count <= grain) return pool.parallel_for_aligned(count, grain, body);
+  auto timed = [&](int64_t begin, int64_t end, int thread) {
+    if (ThreadPool::worker_index() == 0) return body(begin, end, thread);
+    const int64_t start = profiler->now();
+    body(begin, end, thread);
+    ProfileEvent e = op_event(s, plan, start, profiler->now());
+    e.kind = ProfileKind::chunk;
+    e.flops = 0;
+    e.chunk = thread;
+    profiler->record(e);
+  };
+  pool.parallel_for_aligned(count, grain, timed);
 }
 
 }  // namespace
@@ -225,6 +260,8 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
   for (const Node& n : nodes) {
     Step s;
     s.op = n.op;
+    s.name = n.name;
+    s.flops = node_flops(g, n);
     s.attrs = n.attrs;
     const bool gemm = n.op == Op::Linear || n.op == Op::LinearGeluTanh || n.op == Op::LinearGatedResidual;
     for (size_t i = 0; i < n.inputs.size(); ++i) s.in.push_back(operand(n.inputs[i], gemm && i == 1));
@@ -245,7 +282,7 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     }
     if (n.op == Op::Attention)
       plan->scratch_floats_ = std::max(plan->scratch_floats_, kernels::attention_scratch_floats(g.value(n.inputs[1]).shape[0]));
-    plan->stats_.flops += node_flops(g, n);
+    plan->stats_.flops += s.flops;
     plan->steps_.push_back(std::move(s));
   }
   for (ValueId id : g.inputs())
@@ -257,12 +294,15 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
   return plan;
 }
 
-void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* const* externals) const {
+void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* const* externals, Profiler* profiler) const {
   const kernels::KernelTable& kt = *table_;
   if (!external_names_.empty() && !externals) fail("plan ", name_, ": run without its external inputs");
   // Operands are resolved on the calling thread before any work is split, so a thread-local suffices (and
   // keeps concurrent sessions running the same plan apart).
   current_externals = externals;
+  // Profiled, one clock read per step: a step begins where the previous one ended (a clock read costs about
+  // as much as recording the event).
+  int64_t op_begin = profiler ? profiler->now() : 0;
   for (const Step& s : steps_) {
     float* y = at(arena, s.out);
     const int64_t count = numel(s.out.shape);
@@ -283,7 +323,7 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
                    : a.bias ? kernels::Epilogue::bias : kernels::Epilogue::none;
         if (s.op == Op::LinearGatedResidual) a.residual = read(arena, s.in[3]), a.gate = read(arena, s.in[4]);
         auto gemm = s.packed->dtype() == DType::BF16 ? kt.bf16_gemm : kt.f32_gemm;
-        pool.parallel_for_aligned(s.n, kernels::kPanel, [&](int64_t begin, int64_t end, int thread) {
+        parallel(pool, profiler, s, name_, s.n, kernels::kPanel, [&](int64_t begin, int64_t end, int thread) {
           kernels::GemmArgs part = a;
           part.n_begin = begin, part.n_end = end;
           part.scratch = scratch + size_t(thread) * scratch_floats_;
@@ -304,7 +344,7 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         }
         a.scale = float(1.0 / std::sqrt(double(a.head_dim)));
         a.out = y;
-        pool.parallel_for(a.heads, [&](int64_t begin, int64_t end, int thread) {
+        parallel(pool, profiler, s, name_, a.heads, 1, [&](int64_t begin, int64_t end, int thread) {
           kernels::AttentionArgs part = a;
           part.head_begin = begin, part.head_end = end;
           part.scratch = scratch + size_t(thread) * scratch_floats_;
@@ -325,7 +365,7 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         if (s.in.size() >= 2) a.weight = read(arena, s.in[1]);
         if (s.op != Op::RMSNormRope && s.in.size() >= 3) a.bias = read(arena, s.in[2]);
         auto norm = s.op == Op::RMSNorm || s.op == Op::RMSNormRope ? kt.rms_norm : kt.layer_norm;
-        pool.parallel_for(a.rows, [&](int64_t begin, int64_t end, int) {
+        parallel(pool, profiler, s, name_, a.rows, 1, [&](int64_t begin, int64_t end, int) {
           kernels::RowArgs part = a;
           part.row_begin = begin, part.row_end = end;
           norm(part);
@@ -343,7 +383,7 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         a.y = y;
         a.cos = read(arena, s.in[table]);
         a.sin = read(arena, s.in[table + 1]);
-        pool.parallel_for(a.tokens, [&](int64_t begin, int64_t end, int) {
+        parallel(pool, profiler, s, name_, a.tokens, 1, [&](int64_t begin, int64_t end, int) {
           kernels::RopeArgs part = a;
           part.row_begin = begin, part.row_end = end;
           kt.rope(part);
@@ -480,6 +520,11 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         }
         break;
       }
+    }
+    if (profiler) {
+      const int64_t op_end = profiler->now();
+      profiler->record(op_event(s, name_, op_begin, op_end));
+      op_begin = op_end;
     }
   }
 }

@@ -16,6 +16,8 @@
 
 namespace wam {
 
+class Profiler;
+
 struct PlanOptions {
   DType gemm_dtype = DType::F32;                 // F32 or BF16 weights for the GEMMs
   kernels::Isa isa = kernels::Isa::portable;
@@ -82,8 +84,11 @@ class Plan {
 
   // Runs every step. `arena` has arena_bytes() (64-byte aligned), `scratch` pool.threads() blocks of
   // scratch_floats_per_thread() floats. Inputs must have been written to their slots; `externals[i]` is the
-  // address of external_inputs()[i].
-  void run(std::byte* arena, float* scratch, ThreadPool& pool, const void* const* externals = nullptr) const;
+  // address of external_inputs()[i]. With a `profiler`, each step is recorded as an op event (the node's name,
+  // op kind and FLOPs) and the chunks pool workers ran of a split step on their tracks; without one the run
+  // pays a predictable branch per step.
+  void run(std::byte* arena, float* scratch, ThreadPool& pool, const void* const* externals = nullptr,
+           Profiler* profiler = nullptr) const;
 
   struct Step;
   ~Plan();

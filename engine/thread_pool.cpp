@@ -17,6 +17,7 @@ namespace {
 // True while this thread runs inside a parallel region of any pool (a worker always, a caller during its call).
 // A parallel_for issued from such a thread runs inline, so nested calls never wait on busy workers.
 thread_local bool t_in_parallel_region = false;
+thread_local int t_worker_index = 0;  // see worker_index()
 
 class RegionGuard {
  public:
@@ -104,6 +105,8 @@ void ThreadPool::shutdown() noexcept {
   }
   started_ = 0;
 }
+
+int ThreadPool::worker_index() { return t_worker_index; }
 
 int ThreadPool::default_threads() {
   const unsigned n = std::thread::hardware_concurrency();
@@ -198,6 +201,7 @@ void ThreadPool::run_chunk(int index) noexcept {
 
 void ThreadPool::worker_main(int index) {
   t_in_parallel_region = true;
+  t_worker_index = index;
   Worker& w = workers_[index];
   uint64_t seen = 0;
   for (;;) {

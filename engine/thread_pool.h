@@ -79,6 +79,10 @@ class ThreadPool {
   // std::thread::hardware_concurrency(), at least 1.
   static int default_threads();
 
+  // On a pool's worker thread its index (1..threads()-1, the chunk it is offered), on any other thread 0.
+  // The profiler names its per-thread tracks with it.
+  static int worker_index();
+
   // The chunk boundaries documented above. count >= 0, grain >= 1, threads >= 1, 0 <= index < threads.
   static Range chunk_range(int64_t count, int threads, int index);
   static Range aligned_chunk_range(int64_t count, int64_t grain, int threads, int index);

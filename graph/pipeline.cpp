@@ -37,7 +37,7 @@ std::vector<Interval> step_intervals(const ModelConfig& config, const std::vecto
   std::vector<Interval> out = {{1.0, 0.0, "preview"}};
   for (int k : budgets) {
     const std::vector<double> s = schedule_sigmas(k, config.shift);
-    for (int i = 1; i < k; ++i) {
+    for (int i = 0; i < k; ++i) {  // i = 0: (1, sigma_1), the gate baseline's complete N-step run
       const bool seen = std::any_of(out.begin(), out.end(), [&](const Interval& v) { return v.t == s[i] && v.r == s[i + 1]; });
       if (!seen) out.push_back({s[i], s[i + 1], cat("K", k, ".i", i)});
     }

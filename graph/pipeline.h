@@ -20,7 +20,8 @@ struct CompileOptions {
   std::vector<int> budgets;  // candidate budgets; empty: the config's
 };
 
-// One (t, r) a step runs at: the preview (1, 0), and (sigma_i, sigma_{i+1}) for i = 1..K-1 of each budget.
+// One (t, r) a step runs at: the preview (1, 0), and (sigma_i, sigma_{i+1}) for i = 0..K-1 of each budget
+// (i >= 1 after preview recycling; i = 0 only for the gate baseline, which reruns a complete schedule).
 struct Interval {
   double t = 0, r = 0;
   std::string label;  // "preview", "K4.i1" (the first budget that uses it)

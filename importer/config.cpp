@@ -16,6 +16,15 @@ using nlohmann::json;
 
 constexpr int kFormatVersion = 1;
 
+// Caps far above any real model (FastWAM: widths <= 14336, 30 layers, a few hundred tokens). The config is
+// read before any weight, and the graph builders size their graphs and RoPE tables from it, so without caps
+// a few bytes of config.json could demand terabytes, hours or an int64 overflow before the weights are
+// compared with it (found by fuzz/export_fuzz.cpp).
+constexpr int64_t kMaxWidth = int64_t(1) << 16;          // every width, dimension and head count
+constexpr int64_t kMaxLayers = 128;                      // layers of an expert or of the scheduler
+constexpr int64_t kMaxTokens = int64_t(1) << 16;         // text_len, horizon, latent_h, latent_w, video tokens
+constexpr int64_t kMaxRopeElements = int64_t(1) << 22;   // tokens x head_dim of one RoPE table
+
 // Reads typed fields of one JSON object, naming `path.field` in every error.
 class Fields {
  public:
@@ -25,9 +34,10 @@ class Fields {
 
   Fields object(const std::string& key) const { return Fields(get(key), field(key)); }
 
-  int64_t positive_int(const std::string& key) const {
+  int64_t positive_int(const std::string& key, int64_t max = kMaxWidth) const {
     const json& v = get(key);
     if (!v.is_number_integer() || v.get<int64_t>() <= 0) fail(where(key), "expected a positive integer, got ", shown(v));
+    if (v.get<int64_t>() > max) fail(where(key), "expected at most ", max, ", got ", shown(v));
     return v.get<int64_t>();
   }
 
@@ -93,7 +103,7 @@ void read_expert(const Fields& f, ExpertConfig& e) {
   e.ffn_dim = f.positive_int("ffn_dim");
   e.num_heads = f.positive_int("num_heads");
   e.head_dim = f.positive_even_int("head_dim");
-  e.num_layers = f.positive_int("num_layers");
+  e.num_layers = f.positive_int("num_layers", kMaxLayers);
   e.text_dim = f.positive_int("text_dim");
   e.freq_dim = f.positive_even_int("freq_dim");
   e.eps = f.number("eps", 0.0, 1.0, true);
@@ -120,8 +130,8 @@ ModelConfig parse(const json& root) {
   const json& patch = video.get("patch_size");
   if (!patch.is_array() || patch.size() != 3) fail("video.patch_size: expected 3 positive integers, got ", Fields::shown(patch));
   for (size_t i = 0; i < 3; ++i) {
-    if (!patch[i].is_number_integer() || patch[i].get<int64_t>() <= 0)
-      fail("video.patch_size: expected 3 positive integers, got ", Fields::shown(patch));
+    if (!patch[i].is_number_integer() || patch[i].get<int64_t>() <= 0 || patch[i].get<int64_t>() > kMaxTokens)
+      fail("video.patch_size: expected 3 positive integers of at most ", kMaxTokens, ", got ", Fields::shown(patch));
     c.video.patch_size[i] = patch[i].get<int64_t>();
   }
   if (c.video.patch_size[0] != 1) fail("video.patch_size: the first-frame prefix needs a temporal patch of 1, got ", c.video.patch_size[0]);
@@ -131,7 +141,7 @@ ModelConfig parse(const json& root) {
                "horizon"});
   read_expert(action, c.action);
   c.action.action_dim = action.positive_int("action_dim");
-  c.action.horizon = action.positive_int("horizon");
+  c.action.horizon = action.positive_int("horizon", kMaxTokens);
 
   // Joint attention concatenates both experts' q/k/v per layer: heads, head size and depth must agree.
   for (const char* key : {"num_heads", "head_dim", "num_layers", "text_dim"}) {
@@ -140,17 +150,25 @@ ModelConfig parse(const json& root) {
            Fields::shown(action.get(key)));
   }
   if (c.video.head_dim < 6) fail("video.head_dim: 3D RoPE needs at least 6, got ", c.video.head_dim);
+  if (c.action.attn_dim() > kMaxWidth)
+    fail("action.num_heads: num_heads x head_dim = ", c.action.attn_dim(), " exceeds ", kMaxWidth);
+  if (c.action.horizon * c.action.head_dim > kMaxRopeElements)
+    fail("action.horizon: horizon x head_dim = ", c.action.horizon * c.action.head_dim, " exceeds ", kMaxRopeElements,
+         " (the action RoPE table)");
 
   const Fields context = top.object("context");
   context.only({"text_len", "proprio_dim"});
-  c.text_len = context.positive_int("text_len");
+  c.text_len = context.positive_int("text_len", kMaxTokens);
   c.proprio_dim = context.positive_int("proprio_dim");
   const Fields obs = top.object("observation");
   obs.only({"latent_h", "latent_w"});
-  c.latent_h = obs.positive_int("latent_h");
-  c.latent_w = obs.positive_int("latent_w");
+  c.latent_h = obs.positive_int("latent_h", kMaxTokens);
+  c.latent_w = obs.positive_int("latent_w", kMaxTokens);
   if (c.latent_h % c.video.patch_size[1]) fail("observation.latent_h: ", c.latent_h, " is not divisible by the patch height ", c.video.patch_size[1]);
   if (c.latent_w % c.video.patch_size[2]) fail("observation.latent_w: ", c.latent_w, " is not divisible by the patch width ", c.video.patch_size[2]);
+  if (c.video_tokens() > kMaxTokens || c.video_tokens() * c.video.head_dim > kMaxRopeElements)
+    fail("observation: ", c.video_tokens(), " video tokens of head_dim ", c.video.head_dim, " exceed ", kMaxTokens,
+         " tokens or ", kMaxRopeElements, " RoPE table elements");
   top.object("schedule").only({"shift"});
   c.shift = top.object("schedule").number("shift", 0.0, 1000.0, true);
 
@@ -173,7 +191,7 @@ ModelConfig parse(const json& root) {
   const Fields s = top.object("scheduler");
   s.only({"width", "layers", "heads", "ffn", "modalities"});
   c.scheduler.width = s.positive_int("width");
-  c.scheduler.layers = s.positive_int("layers");
+  c.scheduler.layers = s.positive_int("layers", kMaxLayers);
   c.scheduler.heads = s.positive_int("heads");
   c.scheduler.ffn = s.positive_int("ffn");
   if (c.scheduler.width % c.scheduler.heads)

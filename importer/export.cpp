@@ -9,6 +9,7 @@
 #include "base/error.h"
 #include "importer/strict_json.h"
 #include "importer/config.h"
+#include "importer/confined_path.h"
 #include "importer/name_map.h"
 
 namespace wam {
@@ -54,7 +55,94 @@ std::vector<double> number_array(const json& j, const std::string& field, size_t
   return out;
 }
 
+// A frozen ECDF's samples: a non-empty array of numbers (their ranges: check_gate_stats).
+std::vector<double> sample_array(const json& j, const std::string& field) {
+  if (!j.is_array() || j.empty()) fail(field, ": expected a non-empty array of numbers");
+  std::vector<double> out;
+  for (size_t i = 0; i < j.size(); ++i) {
+    if (!j[i].is_number()) fail(field, "[", i, "]: expected a number, got ", j[i].dump());
+    out.push_back(j[i].get<double>());
+  }
+  return out;
+}
+
+// stats.json's optional "gate" object (docs/export-format.md): types here, ranges in check_gate_stats.
+GateStats parse_gate(const json& g, int64_t action_dim) {
+  if (!g.is_object()) fail("gate: expected an object {\"coordination\": [...], \"visual\": [...], \"combined\": [...], ...}");
+  for (const auto& item : g.items())
+    if (item.key() != "coordination" && item.key() != "visual" && item.key() != "combined" && item.key() != "arms" &&
+        item.key() != "max_budget" && item.key() != "gamma")
+      fail("gate.", item.key(), ": unknown field (expected coordination, visual, combined, arms, max_budget, gamma)");
+  GateStats s;
+  for (const char* key : {"coordination", "visual", "combined"})
+    if (!g.contains(key)) fail("gate.", key, ": missing (the frozen ECDF samples)");
+  s.coordination = sample_array(g["coordination"], "gate.coordination");
+  s.visual = sample_array(g["visual"], "gate.visual");
+  s.combined = sample_array(g["combined"], "gate.combined");
+  if (g.contains("arms")) {
+    const json& arms = g["arms"];
+    if (!arms.is_array() || arms.empty()) fail("gate.arms: expected a non-empty array of arrays of joint indices");
+    for (size_t a = 0; a < arms.size(); ++a) {
+      if (!arms[a].is_array()) fail("gate.arms[", a, "]: expected an array of joint indices, got ", arms[a].dump());
+      std::vector<int>& arm = s.arms.emplace_back();
+      for (size_t k = 0; k < arms[a].size(); ++k) {
+        const json& j = arms[a][k];
+        if (!j.is_number_integer()) fail("gate.arms[", a, "][", k, "]: expected an integer joint index, got ", j.dump());
+        const int64_t joint = j.get<int64_t>();
+        if (joint < 0 || joint >= action_dim)
+          fail("gate.arms[", a, "][", k, "]: joint ", joint, " is out of range for action_dim ", action_dim);
+        arm.push_back(int(joint));
+      }
+    }
+  } else if (action_dim == 14) {
+    s.arms = robotwin_gate_arms();
+  } else {
+    fail("gate.arms: missing; it may be left out only for action_dim 14 (the RoboTwin arms [[0..5], [7..12]]), not ",
+         action_dim);
+  }
+  if (g.contains("max_budget")) {
+    const json& k = g["max_budget"];
+    if (!k.is_number_integer() || k.get<int64_t>() < 1 || k.get<int64_t>() > 64)
+      fail("gate.max_budget: expected an integer in 1..64, got ", k.dump());
+    s.max_budget = k.get<int>();
+  }
+  if (g.contains("gamma")) {
+    if (!g["gamma"].is_number()) fail("gate.gamma: expected a number, got ", g["gamma"].dump());
+    s.gamma = g["gamma"].get<double>();
+  }
+  check_gate_stats(s, action_dim);
+  return s;
+}
+
 }  // namespace
+
+std::vector<std::vector<int>> robotwin_gate_arms() { return {{0, 1, 2, 3, 4, 5}, {7, 8, 9, 10, 11, 12}}; }
+
+void check_gate_stats(const GateStats& gate, int64_t action_dim) {
+  auto samples = [](const std::vector<double>& v, const char* field, double high) {
+    if (v.empty()) fail(field, ": expected a non-empty array of numbers");
+    for (size_t i = 0; i < v.size(); ++i)
+      if (!std::isfinite(v[i]) || v[i] < 0 || v[i] > high)
+        fail(field, "[", i, "]: expected a finite number in [0, ", high, "], got ", v[i]);
+  };
+  // C_raw <= 2 and V_raw <= 2 by construction (sums of differences of distributions; |D1 - D2| <= D1 + D2).
+  samples(gate.coordination, "gate.coordination", 2.0);
+  samples(gate.visual, "gate.visual", 2.0);
+  samples(gate.combined, "gate.combined", 1.0);
+  if (gate.arms.empty()) fail("gate.arms: expected a non-empty array of arrays of joint indices");
+  for (size_t a = 0; a < gate.arms.size(); ++a) {
+    const std::vector<int>& arm = gate.arms[a];
+    if (arm.empty()) fail("gate.arms[", a, "]: expected at least one joint index");
+    for (size_t k = 0; k < arm.size(); ++k) {
+      if (arm[k] < 0 || arm[k] >= action_dim)
+        fail("gate.arms[", a, "][", k, "]: joint ", arm[k], " is out of range for action_dim ", action_dim);
+      for (size_t m = 0; m < k; ++m)
+        if (arm[m] == arm[k]) fail("gate.arms[", a, "][", k, "]: joint ", arm[k], " is listed twice");
+    }
+  }
+  if (gate.max_budget < 1 || gate.max_budget > 64) fail("gate.max_budget: expected an integer in 1..64, got ", gate.max_budget);
+  if (!std::isfinite(gate.gamma) || gate.gamma <= 0) fail("gate.gamma: expected a finite positive number, got ", gate.gamma);
+}
 
 NormStats parse_stats(const std::string& text, const std::string& label, int64_t state_dim, int64_t action_dim) {
   json root;
@@ -71,6 +159,7 @@ NormStats parse_stats(const std::string& text, const std::string& label, int64_t
     };
     group("state", state_dim, s.state_mean, s.state_std);
     group("action", action_dim, s.action_mean, s.action_std);
+    if (root.contains("gate")) s.gate = parse_gate(root["gate"], action_dim);
     return s;
   });
 }
@@ -111,6 +200,11 @@ ModelGraphs Export::teacher_graphs() const { return build_fastwam(config, FastWa
 
 Export load_export(const fs::path& dir) {
   if (!fs::is_directory(dir)) fail(dir.string(), ": not a directory");
+  // Every file opened below must be a regular file inside the export directory, symbolic links included
+  // (importer/confined_path.h); the shard names an HF index gives are checked as the index is read.
+  for (const char* name : {"config.json", "model.safetensors", "model.safetensors.index.json", "adapter/adapter_config.json",
+                           "adapter/adapter_model.safetensors", "scheduler.safetensors", "stats.json"})
+    confined_path(dir, name);
   Export ex;
   ex.dir = dir;
   require_file(dir / "config.json", "the model config");
@@ -167,7 +261,8 @@ Export load_export(const fs::path& dir) {
 
   // Every projection target_modules selects must carry an adapter: a file that lacks some is incomplete.
   std::vector<std::string> unadapted;
-  for (const auto& [projection, shape] : targets.projections) {
+  for (const auto& target : targets.projections) {
+    const std::string& projection = target.first;  // not a structured binding: clang 14 cannot capture one
     if (!adapter_targets_module(ex.adapter.config, projection)) continue;
     ++ex.lora_expected;
     const bool found = std::any_of(ex.adapter.lora.begin(), ex.adapter.lora.end(),

@@ -6,6 +6,7 @@
 
 #include <filesystem>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -16,8 +17,28 @@
 
 namespace wam {
 
+// The frozen ECDFs and settings of the training-free gating baseline (stats.json's optional "gate" object;
+// docs/export-format.md; runtime/gate.h computes the metrics). Each ECDF is F(x) = #{samples <= x} / n.
+struct GateStats {
+  std::vector<double> coordination;    // samples of C_raw, each in [0, 2]
+  std::vector<double> visual;          // samples of V_raw, each in [0, 2]
+  std::vector<double> combined;        // samples of S_CV, each in [0, 1]
+  std::vector<std::vector<int>> arms;  // joint indices of each arm into the action's A columns
+  int max_budget = 10;                 // K of N = min(K, floor(K u^gamma) + 1), in 1..64
+  double gamma = 1.6965;               // > 0
+  bool operator==(const GateStats&) const = default;
+};
+
+// The RoboTwin 14-D layout's arms (each arm: 6 joints then its gripper, which the gate leaves out).
+std::vector<std::vector<int>> robotwin_gate_arms();
+
+// Checks what the gate's formulas rely on; errors name the field path ("gate.arms[1][2]: ...").
+void check_gate_stats(const GateStats& gate, int64_t action_dim);
+
 struct NormStats {
   std::vector<double> state_mean, state_std, action_mean, action_std;
+  std::optional<GateStats> gate;  // absent in exports without a "gate" section: the gate policy cannot run
+  bool has_gate() const { return gate.has_value(); }
 };
 
 struct Export {

@@ -17,6 +17,7 @@
 #include <tuple>
 
 #include "base/error.h"
+#include "importer/confined_path.h"
 #include "importer/strict_json.h"
 
 namespace wam {
@@ -217,13 +218,6 @@ void write_all(int fd, const void* data, size_t size, const std::string& where) 
   }
 }
 
-// True when `inner` (already canonical) lies inside the directory `outer` (already canonical).
-bool is_within(const std::filesystem::path& inner, const std::filesystem::path& outer) {
-  auto [outer_end, inner_pos] = std::mismatch(outer.begin(), outer.end(), inner.begin(), inner.end());
-  (void)inner_pos;
-  return outer_end == outer.end();
-}
-
 }  // namespace
 
 SafetensorsFile SafetensorsFile::open(const std::filesystem::path& path) {
@@ -231,7 +225,8 @@ SafetensorsFile SafetensorsFile::open(const std::filesystem::path& path) {
   SafetensorsFile file;
   file.path_ = path;
 
-  FdGuard fd{::open(path.c_str(), O_RDONLY | O_CLOEXEC)};
+  // O_NONBLOCK: opening a FIFO would otherwise wait for a writer; it is rejected below as not a regular file.
+  FdGuard fd{::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK)};
   if (fd.fd < 0) fail(where, ": cannot open: ", errno_text(errno));
   struct stat info;
   if (::fstat(fd.fd, &info) != 0) fail(where, ": cannot stat: ", errno_text(errno));
@@ -410,7 +405,7 @@ WeightStore WeightStore::open_index(const std::filesystem::path& index_path) {
     const std::filesystem::path shard_path = dir / shard;
     const std::filesystem::path real = std::filesystem::canonical(shard_path, ec);
     if (ec) fail(where, ": shard ", in_quotes(shard), " named by ", field, " cannot be opened: ", ec.message());
-    if (!is_within(real, real_dir))
+    if (!path_is_within(real, real_dir))
       fail(where, ": shard ", in_quotes(shard), " resolves to ", real.string(), ", outside the index directory");
     shard_index.emplace(shard, store.files_.size());
     store.files_.push_back(with_context(where, [&] { return SafetensorsFile::open(shard_path); }));

@@ -13,6 +13,11 @@ using nlohmann::json;
 
 std::string in_quotes(std::string_view text) { return cat('"', text, '"'); }
 
+// No file the engine reads nests past a handful of levels (a bundle manifest: 7). The cap keeps the
+// recursive parts of nlohmann (dump() in error messages, copies) off a hostile file's depth, which would
+// overflow the stack, and bounds the key paths kept per level below (quadratic in the depth otherwise).
+constexpr int kMaxDepth = 64;
+
 }  // namespace
 
 // Parses `text` as one JSON value, rejecting duplicate keys at any depth: nlohmann would silently keep the
@@ -26,9 +31,13 @@ nlohmann::json parse_strict_json(std::string_view text, std::string_view top_nou
   };
   std::vector<Frame> frames;
   // Arrays push no frame, but an object inside an array must still know where it sits for messages.
-  json::parser_callback_t callback = [&](int, json::parse_event_t event, json& parsed) {
+  json::parser_callback_t callback = [&](int depth, json::parse_event_t event, json& parsed) {
     switch (event) {
+      case json::parse_event_t::array_start:
+        if (depth >= kMaxDepth) fail("nested deeper than ", kMaxDepth, " levels");
+        break;
       case json::parse_event_t::object_start: {
+        if (depth >= kMaxDepth) fail("nested deeper than ", kMaxDepth, " levels");
         std::string path;
         if (!frames.empty())
           path =

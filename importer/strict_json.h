@@ -7,7 +7,8 @@
 
 namespace wam {
 
-// Parses `text` as one JSON value. Errors (wam::Error) say "not valid JSON (...)" or name the duplicate key:
+// Parses `text` as one JSON value, at most 64 levels deep. Errors (wam::Error) say "not valid JSON (...)",
+// "nested deeper than 64 levels" or name the duplicate key:
 // `top_noun` names a top-level key ("tensor name", "field"); nested keys are named with their object's path.
 nlohmann::json parse_strict_json(std::string_view text, std::string_view top_noun = "key");
 

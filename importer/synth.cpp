@@ -11,6 +11,7 @@
 #include "base/random.h"
 #include "graph/builders/fastwam.h"
 #include "importer/config.h"
+#include "importer/export.h"
 #include "importer/safetensors.h"
 
 namespace wam {
@@ -242,8 +243,15 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
                            {"std", random_vector(o.seed, "stats.state.std", P, 1.0, 0.5)}}},
                 {"action", {{"mean", random_vector(o.seed, "stats.action.mean", A, 0.0, 1.0)},
                             {"std", random_vector(o.seed, "stats.action.std", A, 1.0, 0.5)}}}};
+  // The gate baseline's frozen ECDFs: 256 uniform samples each over the range the metric mostly takes
+  // (docs/export-format.md, stats.json), so a synthesized export can run the gate policy.
+  constexpr size_t kGateSamples = 256;
+  stats["gate"] = {{"coordination", random_vector(o.seed, "stats.gate.coordination", kGateSamples, 0.75, 0.75)},
+                   {"visual", random_vector(o.seed, "stats.gate.visual", kGateSamples, 0.5, 0.5)},
+                   {"combined", random_vector(o.seed, "stats.gate.combined", kGateSamples, 0.5, 0.5)},
+                   {"arms", robotwin_gate_arms()}, {"max_budget", 10}, {"gamma", 1.6965}};
   write_text(dir / "stats.json", stats.dump(2) + "\n");
-  say("stats.json: z-score statistics for state and action");
+  say("stats.json: z-score statistics for state and action, the gate's ECDF samples");
 }
 
 }  // namespace wam

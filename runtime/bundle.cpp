@@ -38,8 +38,13 @@ std::string hex(uint64_t v) {
 
 uint64_t manifest_checksum(const std::string& text) { return fnv1a(text); }
 
+// stats.json's form, so that parse_stats reads the manifest's copy back (the gate section only if present).
 json stats_json(const NormStats& s) {
-  return {{"state", {{"mean", s.state_mean}, {"std", s.state_std}}}, {"action", {{"mean", s.action_mean}, {"std", s.action_std}}}};
+  json out = {{"state", {{"mean", s.state_mean}, {"std", s.state_std}}}, {"action", {{"mean", s.action_mean}, {"std", s.action_std}}}};
+  if (s.gate)
+    out["gate"] = {{"coordination", s.gate->coordination}, {"visual", s.gate->visual}, {"combined", s.gate->combined},
+                   {"arms", s.gate->arms}, {"max_budget", s.gate->max_budget}, {"gamma", s.gate->gamma}};
+  return out;
 }
 
 }  // namespace
@@ -84,7 +89,8 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
       const bool bf16 = options.dtype == DType::BF16;
       const int64_t elements = int64_t(bf16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k));
       specs.push_back({name, options.dtype, {elements}});
-      fills.push_back([t, n, k, bf16](std::vector<std::byte>& bytes) {
+      // Init-captures: clang 14 cannot capture a structured binding by name.
+      fills.push_back([t = t, n, k, bf16](std::vector<std::byte>& bytes) {
         const std::vector<float> values = t.to_f32();
         if (bf16) kernels::pack_bf16(values.data(), n, k, reinterpret_cast<uint16_t*>(bytes.data()));
         else kernels::pack_f32(values.data(), n, k, reinterpret_cast<float*>(bytes.data()));
@@ -93,7 +99,7 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
       weight_bytes += uint64_t(elements) * dtype_size(options.dtype);
     } else {
       specs.push_back({name, DType::F32, t.shape()});
-      fills.push_back([t](std::vector<std::byte>& bytes) {
+      fills.push_back([t = t](std::vector<std::byte>& bytes) {
         const std::vector<float> values = t.to_f32();
         std::memcpy(bytes.data(), values.data(), bytes.size());
       });

@@ -39,10 +39,15 @@ const Plan& EngineModel::teacher_step() const {
   return *teacher_step_;
 }
 
-size_t EngineModel::interval_index(double t, double r) const {
+std::optional<size_t> EngineModel::find_interval(double t, double r) const {
   const auto& intervals = bundle_.intervals();
   for (size_t i = 0; i < intervals.size(); ++i)
     if (intervals[i].t == t && intervals[i].r == r) return i;
+  return std::nullopt;
+}
+
+size_t EngineModel::interval_index(double t, double r) const {
+  if (auto i = find_interval(t, r)) return *i;
   fail(bundle_.path().string(), ": no step compiled for the interval (", t, ", ", r, ")");
 }
 
@@ -52,38 +57,93 @@ EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(
     arena = std::max(arena, model_->step(i).arena_bytes());
     scratch = std::max(scratch, model_->step(i).scratch_floats_per_thread());
   }
-  arena = std::max(arena, model_->scheduler().arena_bytes());
   scratch = std::max(scratch, model_->prologue().scratch_floats_per_thread());
   context_.reserve(model_->prologue().arena_bytes(), scratch * size_t(pool_.threads()));
   work_.reserve(arena, scratch * size_t(pool_.threads()));
+  scheduler_.reserve(model_->scheduler().arena_bytes(), scratch * size_t(pool_.threads()));
   // Every step plan has the same structure, so one table of external addresses serves them all.
   const Plan& step = model_->step(0);
   for (const std::string& name : step.external_inputs())
     externals_.push_back(context_.data() + model_->prologue().output(name).offset);
+  context_mask_.resize(size_t(model_->config().context_tokens()));
+  runner_ = std::make_unique<PolicyRunner>(*this);
 }
 
-void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const CallInputs& in) const {
+EngineSession::~EngineSession() = default;
+
+void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions& options) {
+  profiler_ = options.profiler;
+  runner_->run(inputs, outputs, options);
+  profiler_ = nullptr;
+}
+
+void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const Inputs& in, const float* state_normalized) {
   const ModelConfig& c = model_->config();
   auto put = [&](const std::string& name, const void* data) { std::memcpy(arena + p.input(name).offset, data, p.input(name).bytes()); };
   put("text", in.text.data());
   put("obs_latent", in.obs_latent.data());
-  const std::vector<float> state = normalize_state(in.state.to_f32(), model_->bundle().stats().state_mean, model_->bundle().stats().state_std);
-  put("state", state.data());
-  uint8_t* mask = reinterpret_cast<uint8_t*>(arena + p.input("context_mask").offset);
-  std::memcpy(mask, in.text_mask.data(), size_t(c.text_len));
+  put("state", state_normalized);
+  // The steps read the mask too, but the prologue's planner may reuse its input slot: keep a copy.
+  uint8_t* mask = context_mask_.data();
+  for (int64_t i = 0; i < c.text_len; ++i) mask[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[size_t(i)] != 0);
   mask[c.text_len] = 1;  // the proprio token
+  std::memcpy(arena + p.input("context_mask").offset, mask, context_mask_.size());
+}
+
+void EngineSession::prologue(const Inputs& in, const float* state_normalized) {
+  const Plan& p = model_->prologue();
+  write_prologue_inputs(p, context_.data(), in, state_normalized);
+  p.run(context_.data(), context_.scratch(), pool_);
+}
+
+void EngineSession::velocity(const float* x, double t, double r, float* u, float* hidden) {
+  const Plan& s = model_->step(model_->interval_index(t, r));
+  std::byte* arena = work_.data();
+  std::memcpy(arena + s.input("x").offset, x, s.input("x").bytes());
+  std::memcpy(arena + s.input("context_mask").offset, context_mask_.data(), context_mask_.size());
+  s.run(arena, work_.scratch(), pool_, externals_.data());
+  const Plan::Slot& velocity = s.output("velocity");
+  std::memcpy(u, arena + velocity.offset, velocity.bytes());
+  if (hidden) {
+    const Plan::Slot& h = s.output("hidden");
+    std::memcpy(hidden, arena + h.offset, h.bytes());
+  }
+}
+
+void EngineSession::scheduler(const float* hidden, const float* velocity, const float* state_normalized, const Inputs& in,
+                              float* risk, float* benefit) {
+  const Plan& p = model_->scheduler();
+  std::byte* arena = scheduler_.data();
+  auto put = [&](const char* name, const void* data) { std::memcpy(arena + p.input(name).offset, data, p.input(name).bytes()); };
+  put("action_hidden", hidden);
+  put("action_velocity", velocity);
+  put("state", state_normalized);
+  put("text", in.text.data());
+  uint8_t* mask = reinterpret_cast<uint8_t*>(arena + p.input("text_mask").offset);
+  for (size_t i = 0; i < p.input("text_mask").bytes(); ++i) mask[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[i] != 0);
+  p.run(arena, scheduler_.scratch(), pool_);
+  std::memcpy(risk, arena + p.output("risk").offset, p.output("risk").bytes());
+  std::memcpy(benefit, arena + p.output("benefit").offset, p.output("benefit").bytes());
 }
 
 void EngineSession::run_prologue(const CallInputs& in) {
-  const Plan& p = model_->prologue();
-  write_prologue_inputs(p, context_.data(), in);
-  p.run(context_.data(), context_.scratch(), pool_);
+  const std::vector<float> state = normalize_state(in.state.to_f32(), stats().state_mean, stats().state_std);
+  prologue(input_views(in), state.data());
+}
+
+std::vector<float> EngineSession::velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden) {
+  const ModelConfig& c = config();
+  std::vector<float> u(size_t(c.action.horizon * c.action.action_dim));
+  if (hidden) hidden->resize(size_t(c.action.horizon * c.action.hidden_dim));
+  velocity(x.data(), t, r, u.data(), hidden ? hidden->data() : nullptr);
+  return u;
 }
 
 void EngineSession::run_teacher_prologue(const CallInputs& in) {
   const Plan& p = model_->teacher_prologue();
   teacher_context_.reserve(p.arena_bytes(), std::max(p.scratch_floats_per_thread(), model_->teacher_step().scratch_floats_per_thread()) * size_t(pool_.threads()));
-  write_prologue_inputs(p, teacher_context_.data(), in);
+  const std::vector<float> state = normalize_state(in.state.to_f32(), stats().state_mean, stats().state_std);
+  write_prologue_inputs(p, teacher_context_.data(), input_views(in), state.data());
   p.run(teacher_context_.data(), teacher_context_.scratch(), pool_);
 }
 
@@ -98,48 +158,10 @@ std::vector<float> EngineSession::teacher_velocity(const std::vector<float>& x, 
   std::memcpy(arena + s.input("x").offset, x.data(), s.input("x").bytes());
   std::memcpy(arena + s.input("t").offset, tr, sizeof tr);
   if (s.inputs().count("r")) std::memcpy(arena + s.input("r").offset, tr, sizeof tr);  // the teacher ignores r
-  std::memcpy(arena + s.input("context_mask").offset, teacher_context_.data() + p.input("context_mask").offset,
-              s.input("context_mask").bytes());
+  std::memcpy(arena + s.input("context_mask").offset, context_mask_.data(), context_mask_.size());
   s.run(arena, work_.scratch(), pool_, externals.data());
   const float* u = reinterpret_cast<const float*>(arena + s.output("velocity").offset);
   return std::vector<float>(u, u + numel(s.output("velocity").shape));
-}
-
-std::vector<float> EngineSession::velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden) {
-  const Plan& s = model_->step(model_->interval_index(t, r));
-  std::byte* arena = work_.data();
-  std::memcpy(arena + s.input("x").offset, x.data(), s.input("x").bytes());
-  std::memcpy(arena + s.input("context_mask").offset, context_.data() + model_->prologue().input("context_mask").offset,
-              s.input("context_mask").bytes());
-  s.run(arena, work_.scratch(), pool_, externals_.data());
-  const float* u = reinterpret_cast<const float*>(arena + s.output("velocity").offset);
-  if (hidden) {
-    const float* h = reinterpret_cast<const float*>(arena + s.output("hidden").offset);
-    hidden->assign(h, h + numel(s.output("hidden").shape));
-  }
-  return std::vector<float>(u, u + numel(s.output("velocity").shape));
-}
-
-CallResult EngineSession::run_fixed(const CallInputs& in, int budget, CallTimings* timings) {
-  const ModelConfig& c = model_->config();
-  const auto& budgets = model_->bundle().manifest().at("budgets");
-  if (std::find(budgets.begin(), budgets.end(), budget) == budgets.end())
-    fail("budget ", budget, " was not compiled into ", model_->bundle().path().string(), " (budgets ", budgets.dump(), ")");
-  using Clock = std::chrono::steady_clock;
-  auto ms = [](Clock::time_point start) { return std::chrono::duration<double, std::milli>(Clock::now() - start).count(); };
-  if (timings) timings->step_ms.clear();
-  auto start = Clock::now();
-  run_prologue(in);
-  if (timings) timings->prologue_ms = ms(start);
-  const Rollout rollout = run_fixed_budget(
-      [&](const std::vector<float>& x, double t, double r) {
-        const auto step_start = Clock::now();
-        std::vector<float> u = velocity(x, t, r);
-        if (timings) timings->step_ms.push_back(ms(step_start));
-        return u;
-      },
-      in.noise.to_f32(), budget, c.shift);
-  return call_result(rollout, budget, c, model_->bundle().stats());
 }
 
 }  // namespace wam

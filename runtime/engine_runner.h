@@ -1,7 +1,5 @@
 // Policy calls on a compiled bundle with the engine executor. An EngineModel (the bundle, its packed weights
-// and one plan per graph) is read-only once loaded and may be shared; an EngineSession owns the memory one
-// caller runs in: the prologue's arena (its outputs, the call's context, stay there for the steps to read in
-// place), the steps' arena and the thread pool.
+// and one plan per graph) is read-only once loaded and may be shared by any number of sessions.
 #pragma once
 
 #include <filesystem>
@@ -13,7 +11,8 @@
 #include "engine/plan.h"
 #include "runtime/bundle.h"
 #include "runtime/call_io.h"
-#include "runtime/reference_runner.h"
+#include "runtime/denoiser.h"
+#include "runtime/policy_runner.h"
 
 namespace wam {
 
@@ -39,6 +38,7 @@ class EngineModel {
   size_t step_count() const { return steps_.size(); }
   // The plan of the interval (t, r); throws wam::Error if the bundle was compiled without it.
   size_t interval_index(double t, double r) const;
+  std::optional<size_t> find_interval(double t, double r) const;
 
  private:
   explicit EngineModel(Bundle bundle) : bundle_(std::move(bundle)) {}
@@ -50,19 +50,26 @@ class EngineModel {
   std::vector<std::unique_ptr<Plan>> steps_;
 };
 
-// Wall time of the parts of one call, when asked for.
-struct CallTimings {
-  double prologue_ms = 0;
-  std::vector<double> step_ms;  // one per denoiser evaluation, the preview first
-};
-
-class EngineSession {
+// One caller's memory and the policy on the engine: the prologue's arena (its outputs, the call's context,
+// stay there for the steps to read in place), the steps' and the scheduler's arenas, and the thread pool.
+class EngineSession final : public Denoiser {
  public:
   explicit EngineSession(std::shared_ptr<const EngineModel> model);
+  ~EngineSession() override;
 
-  // The fixed-budget policy with preview recycling; the budget must be one the bundle was compiled for.
-  CallResult run_fixed(const CallInputs& inputs, int budget, CallTimings* timings = nullptr);
-  // The parts, for tests and tools: run the prologue for `inputs`, then u(x, t, r) on the current context.
+  // One policy call (runtime/policy_runner.h): no heap allocation after the first.
+  void run(const Inputs& inputs, Outputs& outputs, const RunOptions& options);
+
+  // Denoiser
+  const ModelConfig& config() const override { return model_->config(); }
+  const NormStats& stats() const override { return model_->bundle().stats(); }
+  bool has_interval(double t, double r) const override { return model_->find_interval(t, r).has_value(); }
+  void prologue(const Inputs& inputs, const float* state_normalized) override;
+  void velocity(const float* x, double t, double r, float* u, float* hidden) override;
+  void scheduler(const float* hidden, const float* velocity, const float* state_normalized, const Inputs& inputs,
+                 float* risk, float* benefit) override;
+
+  // The parts, for tests and tools (these allocate): the prologue for `inputs`, then u(x, t, r) on its context.
   void run_prologue(const CallInputs& inputs);
   std::vector<float> velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden = nullptr);
   // The teacher's instantaneous velocity v(x, t) (bundles converted with --keep-lora), after its prologue.
@@ -72,9 +79,12 @@ class EngineSession {
  private:
   std::shared_ptr<const EngineModel> model_;
   ThreadPool pool_;
-  Arena context_, work_, teacher_context_;
-  void write_prologue_inputs(const Plan& prologue, std::byte* arena, const CallInputs& inputs) const;
+  Arena context_, work_, scheduler_, teacher_context_;
   std::vector<const void*> externals_;  // the step plans' external inputs, in the prologue's arena
+  std::vector<uint8_t> context_mask_;  // text mask + the proprio token, of the current call
+  std::unique_ptr<PolicyRunner> runner_;
+  Profiler* profiler_ = nullptr;        // the current call's
+  void write_prologue_inputs(const Plan& prologue, std::byte* arena, const Inputs& inputs, const float* state_normalized);
 };
 
 }  // namespace wam

@@ -1,35 +1,51 @@
 #include "runtime/reference_runner.h"
 
+#include <algorithm>
+
 #include "engine/reference_executor.h"
 
 namespace wam {
+namespace {
 
-CallResult call_result(const Rollout& rollout, int budget, const ModelConfig& c, const NormStats& stats) {
-  const Shape shape{c.action.horizon, c.action.action_dim};
-  CallResult result;
-  result.action_normalized = Tensor::from_f32(shape, rollout.action_normalized);
-  result.preview = Tensor::from_f32(shape, rollout.preview);
-  result.action = Tensor::from_f32(shape, denormalize_action(rollout.action_normalized, stats.action_mean, stats.action_std, c.action.action_dim));
-  result.budget = budget;
-  result.evaluations = rollout.evaluations;
-  return result;
+Tensor text_mask_tensor(const Inputs& in, int64_t length) {
+  Tensor mask = Tensor::zeros(DType::U8, {length});
+  uint8_t* m = mask.mutable_data_as<uint8_t>();
+  for (int64_t i = 0; i < length; ++i) m[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[size_t(i)] != 0);
+  return mask;
 }
 
-ReferenceRunner::ReferenceRunner(const Export& model, bool teacher)
-    : model_(model), graphs_(teacher ? model.teacher_graphs() : model.student_graphs()) {}
+Tensor f32(const Shape& shape, const float* data) { return Tensor::from_f32(shape, std::vector<float>(data, data + numel(shape))); }
 
-TensorMap ReferenceRunner::prologue(const CallInputs& in) const {
+}  // namespace
+
+ReferenceRunner::ReferenceRunner(const Export& model, bool teacher)
+    : model_(model), graphs_(teacher ? model.teacher_graphs() : model.student_graphs()), runner_(std::make_unique<PolicyRunner>(*this)) {}
+
+ReferenceRunner::~ReferenceRunner() = default;
+
+void ReferenceRunner::run(const Inputs& inputs, Outputs& outputs, const RunOptions& options) { runner_->run(inputs, outputs, options); }
+
+TensorMap ReferenceRunner::prologue_tensors(const Inputs& in, const float* state_normalized) const {
   const ModelConfig& c = model_.config;
   Tensor mask = Tensor::zeros(DType::U8, {c.context_tokens()});
-  uint8_t* m = mask.mutable_data_as<uint8_t>();
-  for (int64_t i = 0; i < c.text_len; ++i) m[i] = in.text_mask.data_as<uint8_t>()[i];
-  m[c.text_len] = 1;  // the proprio token is always attended
-  const Tensor state = Tensor::from_f32({c.proprio_dim}, normalize_state(in.state.to_f32(), model_.stats.state_mean, model_.stats.state_std));
+  const Tensor text_mask = text_mask_tensor(in, c.text_len);
+  std::copy_n(text_mask.data_as<uint8_t>(), c.text_len, mask.mutable_data_as<uint8_t>());
+  mask.mutable_data_as<uint8_t>()[c.text_len] = 1;  // the proprio token is always attended
   TensorMap out = run_reference(graphs_.prologue, model_.weights,
-                                {{"text", in.text}, {"context_mask", mask}, {"state", state}, {"obs_latent", in.obs_latent}});
+                                {{"text", f32({c.text_len, c.action.text_dim}, in.text.data())},
+                                 {"context_mask", mask},
+                                 {"state", f32({c.proprio_dim}, state_normalized)},
+                                 {"obs_latent", f32({c.video.in_dim, 1, c.latent_h, c.latent_w}, in.obs_latent.data())}});
   out["context_mask"] = mask;
   return out;
 }
+
+TensorMap ReferenceRunner::prologue(const CallInputs& in) const {
+  const std::vector<float> state = normalize_state(in.state.to_f32(), model_.stats.state_mean, model_.stats.state_std);
+  return prologue_tensors(input_views(in), state.data());
+}
+
+void ReferenceRunner::prologue(const Inputs& in, const float* state_normalized) { context_ = prologue_tensors(in, state_normalized); }
 
 std::vector<float> ReferenceRunner::velocity(const TensorMap& prologue, const std::vector<float>& x, double t, double r,
                                              std::vector<float>* hidden) const {
@@ -47,13 +63,26 @@ std::vector<float> ReferenceRunner::velocity(const TensorMap& prologue, const st
   return out.at("velocity").to_f32();
 }
 
-CallResult ReferenceRunner::run_fixed(const CallInputs& in, int budget) const {
+void ReferenceRunner::velocity(const float* x, double t, double r, float* u, float* hidden) {
   const ModelConfig& c = model_.config;
-  const TensorMap context = prologue(in);
-  const Rollout rollout = run_fixed_budget(
-      [&](const std::vector<float>& x, double t, double r) { return velocity(context, x, t, r); },
-      in.noise.to_f32(), budget, c.shift);
-  return call_result(rollout, budget, c, model_.stats);
+  std::vector<float> h;
+  const std::vector<float> v = velocity(context_, std::vector<float>(x, x + c.action.horizon * c.action.action_dim), t, r, hidden ? &h : nullptr);
+  std::copy(v.begin(), v.end(), u);
+  if (hidden) std::copy(h.begin(), h.end(), hidden);
+}
+
+void ReferenceRunner::scheduler(const float* hidden, const float* velocity, const float* state_normalized, const Inputs& in,
+                                float* risk, float* benefit) {
+  const ModelConfig& c = model_.config;
+  const TensorMap out = run_reference(graphs_.scheduler, model_.scheduler_weights,
+                                      {{"action_hidden", f32({c.action.horizon, c.action.hidden_dim}, hidden)},
+                                       {"action_velocity", f32({c.action.horizon, c.action.action_dim}, velocity)},
+                                       {"state", f32({c.proprio_dim}, state_normalized)},
+                                       {"text", f32({c.text_len, c.action.text_dim}, in.text.data())},
+                                       {"text_mask", text_mask_tensor(in, c.text_len)}});
+  const std::vector<float> r = out.at("risk").to_f32(), b = out.at("benefit").to_f32();
+  std::copy(r.begin(), r.end(), risk);
+  std::copy(b.begin(), b.end(), benefit);
 }
 
 }  // namespace wam

@@ -40,7 +40,7 @@ wam_test(graph_passes_test
 wam_test(memory_plan_test SOURCES graph/passes/memory_plan_test.cpp LIBS wam_graph)
 
 wam_test(runtime_test
-  SOURCES runtime/schedule_test.cpp runtime/call_io_test.cpp
+  SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp
   LIBS wam_runtime)
 
 # The `wam` binary end to end; the test runs the real executable.
@@ -67,4 +67,19 @@ wam_test(bundle_test
 # Its own binary: it replaces the global operator new to count allocations.
 wam_test(plan_allocation_test
   SOURCES engine/plan_allocation_test.cpp
+  LIBS wam_runtime)
+
+# The gate baseline's metrics (runtime/gate.h), with the numpy reference's golden (goldens/gate.safetensors).
+wam_test(gate_test
+  SOURCES runtime/gate_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+
+# Its own binary: it replaces the global operator new to count allocations while recording.
+wam_test(profiler_test
+  SOURCES engine/profiler_test.cpp
+  LIBS wam_importer wam_engine nlohmann_json::nlohmann_json)
+
+# Its own binary: it replaces the global operator new to count allocations.
+wam_test(gate_allocation_test
+  SOURCES runtime/gate_allocation_test.cpp
   LIBS wam_runtime)

@@ -1,22 +1,23 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <iomanip>
 #include <iostream>
-#include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
+#include <unistd.h>
 
 #include "base/error.h"
 #include "runtime/engine_runner.h"
+#include "tools/bench_plot.h"
 #include "tools/commands.h"
 
 namespace wam {
 namespace {
 
 using nlohmann::json;
-using Clock = std::chrono::steady_clock;
-
-double ms_since(Clock::time_point start) { return std::chrono::duration<double, std::milli>(Clock::now() - start).count(); }
 
 // p50 / p90 / p99 / max by the nearest-rank rule.
 json percentiles(std::vector<double> v) {
@@ -25,69 +26,151 @@ json percentiles(std::vector<double> v) {
   return {{"p50", rank(0.50)}, {"p90", rank(0.90)}, {"p99", rank(0.99)}, {"max", v.back()}};
 }
 
+// "1-10", "1,2,4,10" or a mix ("1-3,10").
+std::vector<int> parse_budgets(const std::string& text) {
+  std::vector<int> out;
+  size_t pos = 0;
+  while (pos <= text.size()) {
+    const size_t comma = std::min(text.find(',', pos), text.size());
+    const std::string item = text.substr(pos, comma - pos);
+    const size_t dash = item.find('-');
+    try {
+      size_t used = 0;
+      const int first = std::stoi(item.substr(0, dash), &used);
+      const int last = dash == std::string::npos ? first : std::stoi(item.substr(dash + 1));
+      if (first < 1 || last < first) throw std::invalid_argument(item);
+      for (int k = first; k <= last; ++k) out.push_back(k);
+    } catch (const std::exception&) {
+      fail("--budgets: '", item, "' is not a budget K >= 1 or a range K1-K2");
+    }
+    pos = comma + 1;
+  }
+  return out;
+}
+
+// What one row measures over its timed calls.
+struct Samples {
+  std::vector<double> prologue_ms, step_ms, call_ms, scheduler_ms;
+  std::map<int, int> budgets;
+  double evaluations = 0;
+  int calls = 0;
+};
+
 }  // namespace
 
 Command add_bench_command(CLI::App& app) {
-  auto* cmd = app.add_subcommand("bench", "time prologue, steps and whole calls of a bundle per budget (fixed budgets)");
+  auto* cmd = app.add_subcommand("bench", "time prologue, steps and whole calls of a bundle per budget and per policy");
   struct Args {
-    std::string model, budgets = "1,2,4,10", json_file, isa;
+    std::string model, budgets = "1-10", policies, json_file, isa, plot;
     int calls = 20, warmup = 3, threads = ThreadPool::default_threads();
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb)")->required();
-  cmd->add_option("--budgets", a->budgets, "comma-separated budgets to time")->default_val("1,2,4,10");
-  cmd->add_option("--calls", a->calls, "timed calls per budget")->default_val(20);
-  cmd->add_option("--warmup", a->warmup, "untimed calls first")->default_val(3);
+  cmd->add_option("--budgets", a->budgets, "fixed budgets to time: a list and/or ranges, e.g. 1-10 or 1,2,4,10")->default_val("1-10");
+  cmd->add_option("--policy", a->policies, "policies to time over varied inputs: adaptive,gate (default: both; gate only if the bundle has its ECDFs)");
+  cmd->add_option("--calls", a->calls, "timed calls per row")->default_val(20);
+  cmd->add_option("--warmup", a->warmup, "untimed calls first, per row")->default_val(3);
   cmd->add_option("--threads", a->threads, "threads of the engine's pool");
   cmd->add_option("--isa", a->isa, "force a kernel ISA");
   cmd->add_option("--json", a->json_file, "write the results as JSON to this file");
+  cmd->add_option("--plot", a->plot, "draw call latency against budget, with the policies' points, to this PNG");
   return {cmd, [a] {
     if (a->calls < 1 || a->warmup < 0) fail("--calls must be >= 1 and --warmup >= 0");
+    namespace fs = std::filesystem;
+    if (!a->plot.empty() && fs::path(a->plot).extension() != ".png") fail("--plot: ", a->plot, ": expected a .png file name");
+    for (const std::string& f : {a->plot, a->json_file})  // fail before minutes of timing, not after
+      if (!f.empty() && !fs::is_directory(fs::absolute(f).parent_path())) fail(f, ": its directory does not exist");
     std::optional<kernels::Isa> isa;
     if (!a->isa.empty() && !(isa = kernels::isa_from_name(a->isa))) fail("--isa: unknown ISA '", a->isa, "'");
     const auto model = EngineModel::load(a->model, EngineOptions{isa, a->threads});
-    std::vector<int> budgets;
-    for (size_t pos = 0; pos <= a->budgets.size();) {
-      const size_t comma = std::min(a->budgets.find(',', pos), a->budgets.size());
-      budgets.push_back(parse_fixed_policy("fixed:" + a->budgets.substr(pos, comma - pos), model->config().budgets));
-      pos = comma + 1;
-    }
-    EngineSession session(model);
-    json rows = json::array();
-    std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per budget after "
-              << a->warmup << " warm-up\n"
-              << std::left << std::setw(8) << "budget" << std::setw(14) << "prologue p50" << std::setw(12) << "step p50" << std::setw(12)
-              << "step p99" << std::setw(12) << "call p50" << std::setw(12) << "call p90" << std::setw(12) << "call p99" << "step GFLOP/s\n";
-    const double step_flops = double(model->step(0).stats().flops);
-    for (int budget : budgets) {
-      std::vector<double> prologue_ms, step_ms, call_ms;
-      for (int call = 0; call < a->warmup + a->calls; ++call) {
-        TensorMap generated;
-        const CallInputs in = complete_inputs(model->config(), {}, uint64_t(call), generated);  // varied inputs
-        CallTimings t;
-        const auto start = Clock::now();
-        session.run_fixed(in, budget, &t);
-        const double total = ms_since(start);
-        if (call < a->warmup) continue;
-        prologue_ms.push_back(t.prologue_ms);
-        step_ms.insert(step_ms.end(), t.step_ms.begin(), t.step_ms.end());
-        call_ms.push_back(total);
+    const ModelConfig& config = model->config();
+    std::vector<Policy> rows;
+    for (int k : parse_budgets(a->budgets)) rows.push_back({Policy::Kind::fixed, k});
+    const bool has_gate = model->bundle().stats().has_gate();
+    if (a->policies.empty()) {
+      rows.push_back({Policy::Kind::adaptive, 0});
+      if (has_gate) rows.push_back({Policy::Kind::gate, 0});
+      else std::cerr << "gate: not timed, " << a->model << " has no gate ECDFs (stats.json's gate section)\n";
+    } else {
+      for (size_t pos = 0; pos <= a->policies.size();) {
+        const size_t comma = std::min(a->policies.find(',', pos), a->policies.size());
+        rows.push_back(with_context("--policy", [&] { return Policy::parse(a->policies.substr(pos, comma - pos)); }));
+        pos = comma + 1;
       }
-      const json step = percentiles(step_ms), callp = percentiles(call_ms), pro = percentiles(prologue_ms);
-      const double gflops = step_flops / (step["p50"].get<double>() * 1e6);
-      std::cout << std::left << std::setw(8) << budget << std::setw(14) << pro["p50"].get<double>() << std::setw(12) << step["p50"].get<double>()
-                << std::setw(12) << step["p99"].get<double>() << std::setw(12) << callp["p50"].get<double>() << std::setw(12)
-                << callp["p90"].get<double>() << std::setw(12) << callp["p99"].get<double>() << gflops << "\n";
-      rows.push_back({{"budget", budget}, {"evaluations", budget}, {"prologue_ms", pro}, {"step_ms", step}, {"call_ms", callp},
-                      {"step_gflops", gflops}});
     }
+
+    EngineSession session(model);
+    CallOutputs out(config);
+    const double step_flops = double(model->step(0).stats().flops);
+    std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per row after "
+              << a->warmup << " warm-up; inputs vary by seed\n"
+              << std::left << std::setw(10) << "policy" << std::setw(9) << "budget" << std::setw(13) << "prologue p50" << std::setw(10)
+              << "step p50" << std::setw(10) << "step p99" << std::setw(10) << "call p50" << std::setw(10) << "call p90" << std::setw(10)
+              << "call p99" << std::setw(9) << "p99/p50" << std::setw(11) << "sched p50" << "step GFLOP/s\n";
+    const bool tty = isatty(STDERR_FILENO);  // a live progress line on a terminal, a line per row otherwise
+    json fixed_rows = json::array(), policy_rows = json::array();
+    std::vector<PlotPoint> fixed_points, policy_points;
+    for (const Policy& policy : rows) {
+      const std::string name = policy.name();
+      RunOptions options;
+      options.policy = policy;
+      Samples s;
+      if (!tty) std::cerr << "bench: " << name << ", " << a->warmup + a->calls << " calls\n";
+      for (int call = 0; call < a->warmup + a->calls; ++call) {
+        if (tty) std::cerr << "\r" << name << ": call " << call + 1 << "/" << a->warmup + a->calls << std::flush;
+        TensorMap generated;
+        const CallInputs in = complete_inputs(config, {}, uint64_t(call), generated, policy.kind == Policy::Kind::gate);
+        session.run(input_views(in), out.view, options);
+        if (call < a->warmup) continue;
+        const Outputs& o = out.view;
+        s.prologue_ms.push_back(o.prologue_ms);
+        s.step_ms.insert(s.step_ms.end(), o.step_ms.begin(), o.step_ms.end());
+        s.call_ms.push_back(o.call_ms);
+        s.scheduler_ms.push_back(o.scheduler_ms);
+        ++s.budgets[o.budget];
+        s.evaluations += o.evaluations;
+        ++s.calls;
+      }
+      if (tty) std::cerr << "\r" << std::string(40, ' ') << "\r";
+      const json step = percentiles(s.step_ms), call = percentiles(s.call_ms), pro = percentiles(s.prologue_ms),
+                 sched = percentiles(s.scheduler_ms);
+      const double gflops = step_flops / (step["p50"].get<double>() * 1e6);
+      double mean_budget = 0;
+      json histogram = json::object();
+      for (const auto& [k, n] : s.budgets) {
+        mean_budget += double(k) * n / s.calls;
+        histogram[std::to_string(k)] = n;
+      }
+      const double p50 = call["p50"].get<double>();
+      std::cout << std::left << std::setw(10) << (policy.kind == Policy::Kind::fixed ? "fixed" : name) << std::setw(9)
+                << (policy.kind == Policy::Kind::fixed ? std::to_string(policy.budget) : cat(std::setprecision(3), mean_budget, " avg"))
+                << std::setprecision(4) << std::setw(13) << pro["p50"].get<double>() << std::setw(10) << step["p50"].get<double>()
+                << std::setw(10) << step["p99"].get<double>() << std::setw(10) << p50 << std::setw(10) << call["p90"].get<double>()
+                << std::setw(10) << call["p99"].get<double>() << std::setw(9) << call["p99"].get<double>() / p50 << std::setw(11)
+                << sched["p50"].get<double>() << gflops << "\n";
+      if (policy.kind == Policy::Kind::fixed) {
+        fixed_rows.push_back({{"budget", policy.budget}, {"evaluations", s.evaluations / s.calls}, {"prologue_ms", pro}, {"step_ms", step},
+                              {"call_ms", call}, {"step_gflops", gflops}});
+        fixed_points.push_back({double(policy.budget), p50, name});
+      } else {
+        policy_rows.push_back({{"policy", name}, {"mean_budget", mean_budget}, {"mean_evaluations", s.evaluations / s.calls},
+                               {"budget_histogram", histogram}, {"scheduler_ms", sched},
+                               {"scheduler_share", sched["p50"].get<double>() / p50}, {"prologue_ms", pro}, {"step_ms", step},
+                               {"call_ms", call}});
+        policy_points.push_back({mean_budget, p50, name});
+      }
+    }
+    for (const auto& p : policy_rows)
+      std::cout << p["policy"].get<std::string>() << " budgets " << p["budget_histogram"].dump() << ", scheduler "
+                << 100.0 * p["scheduler_share"].get<double>() << "% of a call\n";
     if (!a->json_file.empty()) {
-      const json out = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"budgets", rows},
-                        {"policies", json::array()}, {"note", "adaptive and gate policies are not built yet (runtime issue)"}};
+      const json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
+                      {"warmup", a->warmup}, {"budgets", fixed_rows}, {"policies", policy_rows}};
       std::ofstream file(a->json_file);
-      file << out.dump(2) << "\n";
+      file << j.dump(2) << "\n";
       if (!file) fail(a->json_file, ": cannot write");
     }
+    if (!a->plot.empty()) write_latency_plot(a->plot, fixed_points, policy_points, cat(a->model, " (", kernels::isa_name(model->isa()), ", ", a->threads, " threads)"));
     return 0;
   }};
 }

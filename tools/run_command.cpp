@@ -14,16 +14,19 @@ namespace wam {
 Command add_run_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
-    std::string model, inputs, output, policy = "fixed:4", isa;
+    std::string model, inputs, output, policy = "adaptive", isa;
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
-    bool json = false, teacher = false, reference = false;
+    double deadline_ms = 0;
+    bool json = false, teacher = false, reference = false, allow_nonfinite = false;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb) or export directory")->required();
   cmd->add_option("--inputs", a->inputs, "input tensors (.safetensors); missing ones are generated from --seed");
   cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
-  cmd->add_option("--policy", a->policy, "fixed:K")->default_val("fixed:4");
+  cmd->add_option("--policy", a->policy, "adaptive | fixed:K | gate")->default_val("adaptive");
+  cmd->add_option("--deadline-ms", a->deadline_ms, "run only budgets whose measured latency fits this many milliseconds");
+  cmd->add_flag("--allow-nonfinite", a->allow_nonfinite, "pass NaN / Inf / huge inputs through instead of rejecting them");
   cmd->add_option("--seed", a->seed, "seed for inputs not given")->default_val(0);
   cmd->add_flag("--teacher", a->teacher, "run the base model without adapters and interval branch (export, reference)");
   cmd->add_flag("--reference", a->reference, "run on the reference executor (needs an export directory)");
@@ -48,51 +51,50 @@ Command add_run_command(CLI::App& app) {
     if (bundle) engine = EngineModel::load(a->model, EngineOptions{isa, a->threads});
     else model = std::make_unique<Export>(load_export(a->model));
     const ModelConfig& config = bundle ? engine->config() : model->config;
-    const int budget = parse_fixed_policy(a->policy, config.budgets);
+    RunOptions options;
+    options.policy = with_context("--policy", [&] { return Policy::parse(a->policy); });
+    options.deadline_ms = a->deadline_ms;
+    options.allow_nonfinite = a->allow_nonfinite;
     TensorMap given;
     if (!a->inputs.empty()) {
       const SafetensorsFile file = SafetensorsFile::open(a->inputs);
       // A previous run's output file holds its inputs and its outputs; docs/run-io.md promises that
       // `--inputs OUT.safetensors` reproduces the run, so the outputs are skipped (they were rejected as
       // unknown inputs before). Any other unknown name is still an error (complete_inputs).
-      const std::set<std::string> outputs = {"action", "action_normalized", "preview", "budget"};
+      const std::set<std::string> outputs = {"action", "action_normalized", "preview", "risk", "benefit", "budget", "evaluations"};
       for (const auto& e : file.entries())
         if (!outputs.count(e.name)) given[e.name] = file.tensor(e.name);
     }
     TensorMap generated;
     const CallInputs inputs = with_context(a->inputs.empty() ? "inputs" : a->inputs,
-                                           [&] { return complete_inputs(config, given, a->seed, generated); });
+                                           [&] { return complete_inputs(config, given, a->seed, generated, options.policy.kind == Policy::Kind::gate); });
     const auto loaded = std::chrono::steady_clock::now();
-    CallResult result;
-    if (bundle) {
-      EngineSession session(engine);
-      result = session.run_fixed(inputs, budget);
-    } else {
-      result = ReferenceRunner(*model, a->teacher).run_fixed(inputs, budget);
-    }
+    CallOutputs result(config);
+    if (bundle) EngineSession(engine).run(input_views(inputs), result.view, options);
+    else ReferenceRunner(*model, a->teacher).run(input_views(inputs), result.view, options);
     const auto done = std::chrono::steady_clock::now();
+    const Outputs& r = result.view;
     const std::string executor = bundle ? cat("engine (", kernels::isa_name(engine->isa()), ", ", a->threads, " threads)") : "reference";
 
-    Tensor budget_tensor = Tensor::zeros(DType::I32, {1});
-    budget_tensor.mutable_data_as<int32_t>()[0] = result.budget;
-    std::vector<std::pair<std::string, Tensor>> out = {{"action", result.action},
-                                                       {"action_normalized", result.action_normalized},
-                                                       {"preview", result.preview},
-                                                       {"budget", budget_tensor}};
+    std::vector<std::pair<std::string, Tensor>> out = result.tensors();
     for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
-    write_safetensors(a->output, out, {{"policy", a->policy}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
+    write_safetensors(a->output, out, {{"policy", options.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
 
     const double load_ms = std::chrono::duration<double, std::milli>(loaded - start).count();
     const double call_ms = std::chrono::duration<double, std::milli>(done - loaded).count();
     if (a->json) {
-      nlohmann::json j = {{"output", a->output}, {"policy", a->policy}, {"budget", result.budget},
-                          {"evaluations", result.evaluations}, {"executor", executor}, {"teacher", a->teacher},
-                          {"load_ms", load_ms}, {"call_ms", call_ms}};
+      nlohmann::json j = {{"output", a->output}, {"policy", options.policy.name()}, {"budget", r.budget},
+                          {"requested_budget", r.requested_budget}, {"deadline_lowered", r.deadline_lowered},
+                          {"evaluations", r.evaluations}, {"executor", executor}, {"teacher", a->teacher},
+                          {"risk", result.risk.to_f32()}, {"load_ms", load_ms}, {"call_ms", call_ms},
+                          {"prologue_ms", r.prologue_ms}, {"scheduler_ms", r.scheduler_ms}, {"step_ms", r.step_ms}};
       for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
       std::cout << j.dump(2) << "\n";
     } else {
-      std::cout << "budget " << result.budget << ": " << result.evaluations << " denoiser evaluations (" << executor << ") in "
-                << call_ms << " ms; wrote action, action_normalized, preview, budget";
+      std::cout << options.policy.name() << ": budget " << r.budget << ", " << r.evaluations << " denoiser evaluations (" << executor
+                << ") in " << call_ms << " ms";
+      if (r.deadline_lowered) std::cout << " (the deadline lowered it from " << r.requested_budget << ")";
+      std::cout << "; wrote action, action_normalized, preview, risk, benefit, budget, evaluations";
       if (!generated.empty()) std::cout << " and the generated inputs";
       std::cout << " to " << a->output << "\n";
     }

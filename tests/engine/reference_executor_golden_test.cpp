@@ -11,7 +11,12 @@
 #include "importer/export.h"
 #include "importer/safetensors.h"
 #include "importer/synth.h"
+#include <set>
+
+#include "runtime/bundle.h"
+#include "runtime/engine_runner.h"
 #include "runtime/reference_runner.h"
+#include "tests/runtime/run_util.h"
 #include "tests/test_util.h"
 
 namespace wam {
@@ -115,13 +120,13 @@ TEST_P(GoldenTest, TeacherVelocityMatchesPyTorch) {
 }
 
 TEST_P(GoldenTest, FixedBudgetRolloutsMatchPyTorch) {
-  const ReferenceRunner runner(*model_);
+  ReferenceRunner runner(*model_);
   const std::vector<int> budgets = nlohmann::json::parse(golden_->metadata().at("rollout_budgets")).get<std::vector<int>>();
   ASSERT_EQ(budgets, (std::vector<int>{1, 2, 4, 10}));
   for (int k : budgets) {
-    const CallResult r = runner.run_fixed(inputs_, k);
+    const CallOutputs r = testing::run_call(runner, inputs_, testing::fixed_budget(k));
     const std::string id = "rollout." + std::to_string(k);
-    EXPECT_EQ(r.evaluations, k);
+    EXPECT_EQ(r.view.evaluations, k);
     EXPECT_TRUE(all_close(r.preview, g(id + ".preview"), kAtol, kRtol)) << id;
     EXPECT_TRUE(all_close(r.action_normalized, g(id + ".action_normalized"), kAtol, kRtol)) << id;
     EXPECT_TRUE(all_close(r.action, g(id + ".action"), kAtol, kRtol)) << id;
@@ -143,6 +148,46 @@ TEST_P(GoldenTest, SchedulerMatchesPyTorch) {
                                        {"text_mask", inputs_.text_mask}});
   EXPECT_TRUE(all_close(out.at("risk"), g("scheduler.risk"), kAtol, kRtol));
   EXPECT_TRUE(all_close(out.at("benefit"), g("scheduler.benefit"), kAtol, kRtol));
+}
+
+// Whole adaptive calls (preview -> scheduler -> K* -> recycling) on the cases make_goldens.py picked: K* = 1,
+// an intermediate K and the fallback with the export's thresholds, and the fallback forced by thresholds no
+// budget meets. K* must be the golden K* exactly, on the reference executor and on the compiled engine.
+TEST_P(GoldenTest, AdaptivePolicyMatchesPyTorch) {
+  const nlohmann::json cases = nlohmann::json::parse(golden_->metadata().at("adaptive_cases"));
+  std::set<std::string> branches;
+  for (const auto& c : cases) branches.insert(c.at("branch").get<std::string>());
+  EXPECT_TRUE(branches.count("intermediate") && branches.count("forced_fallback")) << cases.dump();
+  if (GetParam() == "tiny") {  // small's searched seeds reach no K* = 1
+    EXPECT_TRUE(branches.count("one") && branches.count("fallback")) << cases.dump();
+  }
+  const std::filesystem::path bundle = dir_ / "m.wamb";
+  convert_export(dir_ / "export", bundle, {});
+  EngineSession engine(EngineModel::load(bundle, EngineOptions{std::nullopt, 2}));
+  RunOptions adaptive;  // the default policy
+  for (size_t i = 0; i < cases.size(); ++i) {
+    const auto& c = cases[i];
+    const std::string id = "adaptive." + std::to_string(i);
+    Export model = *model_;
+    const std::vector<std::string>& modalities = model.config.scheduler.modalities;
+    for (size_t m = 0; m < modalities.size(); ++m)
+      model.config.thresholds[modalities[m]] = {c.at("thresholds")[m].at("easy").get<double>(), c.at("thresholds")[m].at("hard").get<double>()};
+    TensorMap given, generated;
+    for (const char* key : {"noise", "text", "text_mask", "state", "obs_latent"}) given[key] = g(id + ".input." + key);
+    const CallInputs in = complete_inputs(model.config, given, 0, generated);
+    ReferenceRunner reference(model);
+    const CallOutputs r = testing::run_call(reference, in, adaptive);
+    const int golden_budget = c.at("budget").get<int>();
+    EXPECT_EQ(r.view.budget, golden_budget) << id << " " << c.dump();
+    EXPECT_EQ(r.view.evaluations, golden_budget) << id;
+    EXPECT_TRUE(all_close(r.risk, g(id + ".risk"), kAtol, kRtol)) << id;
+    EXPECT_TRUE(all_close(r.benefit, g(id + ".benefit"), kAtol, kRtol)) << id;
+    EXPECT_TRUE(all_close(r.action_normalized, g(id + ".action_normalized"), kAtol, kRtol)) << id;
+    if (c.at("branch") == "forced_fallback") continue;  // the bundle keeps the export's thresholds
+    const CallOutputs e = testing::run_call(engine, in, adaptive);
+    EXPECT_EQ(e.view.budget, golden_budget) << id << " engine";
+    EXPECT_TRUE(all_close(e.action_normalized, g(id + ".action_normalized"), kAtol, kRtol)) << id << " engine";
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(Presets, GoldenTest, ::testing::Values("tiny", "small"));

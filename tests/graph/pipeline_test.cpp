@@ -16,8 +16,8 @@ TEST_P(PipelineTest, CompiledStepMatchesTheReferenceAtEveryInterval) {
   const ModelConfig& c = f.model->config;
   const CompiledModel m = compile_model(c, f.model->student_graphs(), f.model->all_weights(), {}, f.ctx.evaluate);
   ASSERT_EQ(m.intervals.size(), m.steps.size());
-  // Budgets 1..10 with shift 5: the preview plus every K's intervals after the first; none repeats.
-  EXPECT_EQ(m.intervals.size(), 1u + 45u);
+  // Budgets 1..10 with shift 5: the preview plus every K's K intervals (K = 2..10); none repeats.
+  EXPECT_EQ(m.intervals.size(), 1u + 54u);
   EXPECT_EQ(m.report.at("lora.applied"), f.model->lora_expected);
 
   TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
@@ -45,21 +45,25 @@ TEST_P(PipelineTest, KeepLoraLeavesTheSidePaths) {
   testing::PassFixture f(GetParam());
   const CompiledModel m = compile_model(f.model->config, f.model->student_graphs(), f.model->all_weights(), {true, {1, 2}}, f.ctx.evaluate);
   EXPECT_EQ(m.report.count("lora.applied"), 0u);
-  EXPECT_EQ(m.intervals.size(), 2u);  // preview, K2.i1
+  EXPECT_EQ(m.intervals.size(), 3u);  // preview, K2.i0, K2.i1
   bool side_path = false;
   for (ValueId id : m.steps.front().weights()) side_path = side_path || m.steps.front().value(id).name.find(".lora_A") != std::string::npos;
   EXPECT_TRUE(side_path);
 }
 
-TEST(StepIntervals, AreThePreviewAndEachBudgetsLaterIntervals) {
+TEST(StepIntervals, AreThePreviewAndEachBudgetsIntervals) {
   ModelConfig c;
   c.shift = 1.0;
   const std::vector<Interval> v = step_intervals(c, {1, 2, 4});
-  // K = 1 adds nothing; K = 2 adds (0.5, 0); K = 4 adds (0.75, 0.5), (0.5, 0.25), (0.25, 0).
-  ASSERT_EQ(v.size(), 1u + 1u + 3u);
+  // K = 1 is the preview; K = 2 adds (1, 0.5), (0.5, 0); K = 4 adds (1, 0.75), (0.75, 0.5), (0.5, 0.25) and
+  // (0.25, 0): (1, sigma_1) is the gate baseline's first step, the rest follow a recycled preview.
+  ASSERT_EQ(v.size(), 1u + 2u + 4u);
   EXPECT_EQ(v[0].label, "preview");
-  EXPECT_DOUBLE_EQ(v[1].t, 0.5);
-  EXPECT_DOUBLE_EQ(v[1].r, 0.0);
+  EXPECT_DOUBLE_EQ(v[1].t, 1.0);
+  EXPECT_DOUBLE_EQ(v[1].r, 0.5);
+  EXPECT_DOUBLE_EQ(v[2].t, 0.5);
+  EXPECT_DOUBLE_EQ(v[2].r, 0.0);
+  EXPECT_EQ(v[3].label, "K4.i0");
 }
 
 INSTANTIATE_TEST_SUITE_P(Presets, PipelineTest, ::testing::Values("tiny", "small"));

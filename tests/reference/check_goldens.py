@@ -4,7 +4,8 @@
 Usage: check_goldens.py WAM_BINARY GOLDEN_DIR
 
 For each committed golden file it synthesizes the export the file names in its metadata (`export`,
-`export_seed`) with WAM_BINARY, reruns make_goldens.py with the same input seed, and compares: the same tensor
+`export_seed`) with WAM_BINARY, reruns make_goldens.py with the same input seed (for the gate golden, format
+`anystep-gate-golden`: reruns gate_reference.py with its seed), and compares: the same tensor
 names, dtypes, shapes and metadata, and values equal within 1e-7 + 1e-6 |b| (float64 PyTorch may differ in the
 last bits between BLAS builds; anything larger means the goldens are stale: run scripts/make-goldens).
 """
@@ -29,12 +30,16 @@ def main():
     for name in files:
         committed, meta = safetensors_io.read(os.path.join(golden_dir, name))
         with tempfile.TemporaryDirectory() as tmp:
-            export = os.path.join(tmp, "export")
-            subprocess.run([wam, "synth", "--preset", meta["export"], "--seed", meta["export_seed"], "-o", export],
-                           check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             fresh_path = os.path.join(tmp, name)
-            subprocess.run([sys.executable, os.path.join(here, "make_goldens.py"), export, fresh_path,
-                            "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
+            if meta.get("format") == "anystep-gate-golden":  # the gate metrics: numpy only, no export
+                subprocess.run([sys.executable, os.path.join(here, "gate_reference.py"), fresh_path,
+                                "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
+            else:
+                export = os.path.join(tmp, "export")
+                subprocess.run([wam, "synth", "--preset", meta["export"], "--seed", meta["export_seed"], "-o", export],
+                               check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                subprocess.run([sys.executable, os.path.join(here, "make_goldens.py"), export, fresh_path,
+                                "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
             fresh, fresh_meta = safetensors_io.read(fresh_path)
         if fresh_meta != meta:
             failures.append(f"{name}: metadata differs")

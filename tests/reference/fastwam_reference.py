@@ -11,6 +11,10 @@ docs/export-format.md (the engine's contract), for golden tests of the C++ engin
 Every weight is loaded from the export's files and converted to float64; inputs may be numpy arrays or
 tensors of any float dtype and are converted to float64. Module attribute names mirror the FastWAM
 state-dict names, so the base weights load with load_state_dict(strict=True).
+
+FastWAMReference(EXPORT_DIR, dtype=torch.float32 or torch.bfloat16, merge_lora=True) is the same model in a
+deployment's precision, for the PyTorch and ONNX Runtime peers in bench/peers/ (the goldens use the float64
+default only).
 """
 
 import json
@@ -30,11 +34,11 @@ except ImportError:  # run as a plain script from this directory
 DT = torch.float64
 
 
-def _t(x):
-    """numpy / tensor / number -> float64 tensor."""
+def _t(x, dtype=DT):
+    """numpy / tensor / number -> float64 (or `dtype`) tensor."""
     if isinstance(x, torch.Tensor):
-        return x.to(DT)
-    return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DT)
+        return x.to(dtype)
+    return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DT).to(dtype)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -51,8 +55,8 @@ class AdapterSwitch:
 class Linear(nn.Linear):
     """x W^T + b, plus an optional unmerged LoRA branch s * B (A x) (+ bias delta) when adapters are on."""
 
-    def __init__(self, in_features, out_features, switch):
-        super().__init__(in_features, out_features, bias=True, dtype=DT)
+    def __init__(self, in_features, out_features, switch, dtype=DT):
+        super().__init__(in_features, out_features, bias=True, dtype=dtype)
         self.switch = switch
         self.lora = None  # (A [r, in], B [out, r], scale, bias_delta [out] or None); not in the state dict
 
@@ -69,10 +73,10 @@ class Linear(nn.Linear):
 class RMSNorm(nn.Module):
     """x / sqrt(mean(x^2) + eps) * w over the whole last axis (the full Ai width, not per head)."""
 
-    def __init__(self, dim, eps):
+    def __init__(self, dim, eps, dtype=DT):
         super().__init__()
         self.eps = eps
-        self.weight = nn.Parameter(torch.ones(dim, dtype=DT))
+        self.weight = nn.Parameter(torch.ones(dim, dtype=dtype))
 
     def forward(self, x):
         return x / torch.sqrt(x.pow(2).mean(-1, keepdim=True) + self.eps) * self.weight
@@ -83,11 +87,12 @@ def layer_norm(x, eps):
     return F.layer_norm(x, (x.shape[-1],), eps=eps)
 
 
-def sinusoid(t, freq_dim):
-    """[cos(1000 t f_i) ; sin(1000 t f_i)], f_i = 10000^(-i/h), i < h = freq_dim/2; t in sigma units."""
+def sinusoid(t, freq_dim, dtype=DT):
+    """[cos(1000 t f_i) ; sin(1000 t f_i)], f_i = 10000^(-i/h), i < h = freq_dim/2; t in sigma units. t may be
+    a 0-dim tensor (a traced input)."""
     h = freq_dim // 2
-    f = torch.pow(torch.tensor(10000.0, dtype=DT), -torch.arange(h, dtype=DT) / h)
-    arg = 1000.0 * _t(t).reshape(()) * f
+    f = torch.pow(torch.tensor(10000.0, dtype=DT), -torch.arange(h, dtype=DT) / h).to(dtype)
+    arg = 1000.0 * _t(t, dtype).reshape(()) * f
     return torch.cat([torch.cos(arg), torch.sin(arg)])
 
 
@@ -114,8 +119,8 @@ def apply_rope(x, angles, heads, d):
     s = x.shape[0]
     xp = x.reshape(s, heads, d // 2, 2)
     re, im = xp[..., 0], xp[..., 1]
-    c = torch.cos(angles)[:, None, :]
-    sn = torch.sin(angles)[:, None, :]
+    c = torch.cos(angles)[:, None, :].to(x.dtype)  # angles stay float64: only their cos / sin take x's dtype
+    sn = torch.sin(angles)[:, None, :].to(x.dtype)
     out = torch.stack([re * c - im * sn, re * sn + im * c], dim=-1)
     return out.reshape(s, heads * d)
 
@@ -137,32 +142,32 @@ def attention(q, k, v, heads, d, key_mask=None):
 # Modules named as FastWAM's state dict
 
 
-def _mlp(i, o, act, switch):
-    return nn.Sequential(Linear(i, o, switch), act, Linear(o, o, switch))
+def _mlp(i, o, act, switch, dtype=DT):
+    return nn.Sequential(Linear(i, o, switch, dtype), act, Linear(o, o, switch, dtype))
 
 
 class Attn(nn.Module):
-    def __init__(self, c, ai, eps, switch):
+    def __init__(self, c, ai, eps, switch, dtype=DT):
         super().__init__()
-        self.q = Linear(c, ai, switch)
-        self.k = Linear(c, ai, switch)
-        self.v = Linear(c, ai, switch)
-        self.o = Linear(ai, c, switch)
-        self.norm_q = RMSNorm(ai, eps)
-        self.norm_k = RMSNorm(ai, eps)
+        self.q = Linear(c, ai, switch, dtype)
+        self.k = Linear(c, ai, switch, dtype)
+        self.v = Linear(c, ai, switch, dtype)
+        self.o = Linear(ai, c, switch, dtype)
+        self.norm_q = RMSNorm(ai, eps, dtype)
+        self.norm_k = RMSNorm(ai, eps, dtype)
 
 
 class Block(nn.Module):
     """One Wan block (docs/fastwam.md "Wan block"), split so the joint attention can be assembled outside."""
 
-    def __init__(self, c, f, ai, eps, switch):
+    def __init__(self, c, f, ai, eps, switch, dtype=DT):
         super().__init__()
         self.eps = eps
-        self.modulation = nn.Parameter(torch.zeros(1, 6, c, dtype=DT))
-        self.self_attn = Attn(c, ai, eps, switch)
-        self.norm3 = nn.LayerNorm(c, eps=eps, elementwise_affine=True, dtype=DT)
-        self.cross_attn = Attn(c, ai, eps, switch)
-        self.ffn = nn.Sequential(Linear(c, f, switch), nn.GELU(approximate="tanh"), Linear(f, c, switch))
+        self.modulation = nn.Parameter(torch.zeros(1, 6, c, dtype=dtype))
+        self.self_attn = Attn(c, ai, eps, switch, dtype)
+        self.norm3 = nn.LayerNorm(c, eps=eps, elementwise_affine=True, dtype=dtype)
+        self.cross_attn = Attn(c, ai, eps, switch, dtype)
+        self.ffn = nn.Sequential(Linear(c, f, switch, dtype), nn.GELU(approximate="tanh"), Linear(f, c, switch, dtype))
 
     def mod(self, t_proj):
         """modulation + time_projection(e) -> rows shift1, scale1, gate1, shift2, scale2, gate2."""
@@ -191,46 +196,47 @@ class Block(nn.Module):
 
 
 class Expert(nn.Module):
-    def __init__(self, cfg, switch):
+    def __init__(self, cfg, switch, dtype=DT):
         super().__init__()
         c, f = cfg["hidden_dim"], cfg["ffn_dim"]
         ai = cfg["num_heads"] * cfg["head_dim"]
-        self.text_embedding = _mlp(cfg["text_dim"], c, nn.GELU(approximate="tanh"), switch)
-        self.time_embedding = _mlp(cfg["freq_dim"], c, nn.SiLU(), switch)
-        self.time_projection = nn.Sequential(nn.SiLU(), Linear(c, 6 * c, switch))
-        self.blocks = nn.ModuleList([Block(c, f, ai, cfg["eps"], switch) for _ in range(cfg["num_layers"])])
+        self.text_embedding = _mlp(cfg["text_dim"], c, nn.GELU(approximate="tanh"), switch, dtype)
+        self.time_embedding = _mlp(cfg["freq_dim"], c, nn.SiLU(), switch, dtype)
+        self.time_projection = nn.Sequential(nn.SiLU(), Linear(c, 6 * c, switch, dtype))
+        self.blocks = nn.ModuleList([Block(c, f, ai, cfg["eps"], switch, dtype) for _ in range(cfg["num_layers"])])
 
 
 class VideoHead(nn.Module):
-    def __init__(self, c, out, switch):
+    def __init__(self, c, out, switch, dtype=DT):
         super().__init__()
-        self.head = Linear(c, out, switch)
-        self.modulation = nn.Parameter(torch.zeros(1, 2, c, dtype=DT))
+        self.head = Linear(c, out, switch, dtype)
+        self.modulation = nn.Parameter(torch.zeros(1, 2, c, dtype=dtype))
 
 
 class VideoExpert(Expert):
-    def __init__(self, cfg, switch):
-        super().__init__(cfg, switch)
+    def __init__(self, cfg, switch, dtype=DT):
+        super().__init__(cfg, switch, dtype)
         c = cfg["hidden_dim"]
         p = cfg["patch_size"]
-        self.patch_embedding = nn.Conv3d(cfg["in_dim"], c, kernel_size=p, stride=p, dtype=DT)
-        self.head = VideoHead(c, cfg["out_dim"] * p[0] * p[1] * p[2], switch)
+        self.patch_embedding = nn.Conv3d(cfg["in_dim"], c, kernel_size=p, stride=p, dtype=dtype)
+        self.head = VideoHead(c, cfg["out_dim"] * p[0] * p[1] * p[2], switch, dtype)
 
 
 class ActionExpert(Expert):
-    def __init__(self, cfg, switch):
-        super().__init__(cfg, switch)
+    def __init__(self, cfg, switch, dtype=DT):
+        super().__init__(cfg, switch, dtype)
         c = cfg["hidden_dim"]
-        self.action_encoder = Linear(cfg["action_dim"], c, switch)
-        self.head = Linear(c, cfg["action_dim"], switch)
+        self.action_encoder = Linear(cfg["action_dim"], c, switch, dtype)
+        self.head = Linear(c, cfg["action_dim"], switch, dtype)
 
 
 class FastWAM(nn.Module):
-    def __init__(self, config, switch):
+    def __init__(self, config, switch, dtype=DT):
         super().__init__()
         v, a = config["video"], config["action"]
-        self.proprio_encoder = Linear(config["context"]["proprio_dim"], v["text_dim"], switch)
-        self.mixtures = nn.ModuleDict({"video": VideoExpert(v, switch), "action": ActionExpert(a, switch)})
+        self.proprio_encoder = Linear(config["context"]["proprio_dim"], v["text_dim"], switch, dtype)
+        self.mixtures = nn.ModuleDict({"video": VideoExpert(v, switch, dtype),
+                                       "action": ActionExpert(a, switch, dtype)})
 
 
 class Scheduler(nn.Module):
@@ -266,7 +272,7 @@ class Scheduler(nn.Module):
         if bool(keep.any()):
             instruction = text[keep].mean(0)
         else:
-            instruction = torch.zeros(text.shape[1], dtype=DT)
+            instruction = torch.zeros(text.shape[1], dtype=text.dtype)
         feats = [
             torch.cat([hidden.mean(0), hidden.pow(2).mean(0).sqrt()]),
             torch.cat([velocity.mean(0), velocity.pow(2).mean(0).sqrt()]),
@@ -356,18 +362,22 @@ def to_fastwam_name(name):
     return name
 
 
-def load_base_weights(export_dir):
-    """model.safetensors, or the HF index plus shards -> {FastWAM name: float64 tensor}."""
+def base_weight_files(export_dir):
+    """model.safetensors, or the shards the HF index names."""
     single = os.path.join(export_dir, "model.safetensors")
     index = os.path.join(export_dir, "model.safetensors.index.json")
     if os.path.exists(single):
-        files = [single]
-    elif os.path.exists(index):
+        return [single]
+    if os.path.exists(index):
         with open(index) as f:
             weight_map = json.load(f)["weight_map"]
-        files = [os.path.join(export_dir, s) for s in sorted(set(weight_map.values()))]
-    else:
-        raise FileNotFoundError(f"{export_dir}: neither model.safetensors nor model.safetensors.index.json")
+        return [os.path.join(export_dir, s) for s in sorted(set(weight_map.values()))]
+    raise FileNotFoundError(f"{export_dir}: neither model.safetensors nor model.safetensors.index.json")
+
+
+def load_base_weights(export_dir):
+    """model.safetensors, or the HF index plus shards -> {FastWAM name: float64 tensor}."""
+    files = base_weight_files(export_dir)
     out = {}
     for path in files:
         tensors, _ = safetensors_io.read(path)
@@ -377,6 +387,39 @@ def load_base_weights(export_dir):
                 raise ValueError(f"{path}: tensor {fw} given twice ({name})")
             out[fw] = _t(arr.astype(np.float64))
     return out
+
+
+def copy_base_weights(model, export_dir):
+    """Copies the base weights into `model`'s parameters (of any dtype) one memory-mapped tensor at a time, with
+    the checks of load_state_dict(strict=True): for exports too big to hold twice in memory (base: 2 B values)."""
+    params = dict(model.named_parameters())
+    seen = set()
+    for path in base_weight_files(export_dir):
+        header, _, start = safetensors_io.read_header(path)
+        data = np.memmap(path, dtype=np.uint8, mode="r")
+        for name, info in header.items():
+            fw = to_fastwam_name(name)
+            if fw not in params:
+                raise ValueError(f"{path}: tensor {name} is no parameter of the model")
+            if fw in seen:
+                raise ValueError(f"{path}: tensor {fw} given twice ({name})")
+            seen.add(fw)
+            shape = tuple(int(d) for d in info["shape"])
+            if shape != tuple(params[fw].shape):
+                raise ValueError(f"{path}: tensor {name}: shape {list(shape)}, the model wants {list(params[fw].shape)}")
+            begin, end = (start + int(o) for o in info["data_offsets"])
+            raw = data[begin:end]
+            if info["dtype"] == "BF16":
+                arr = safetensors_io.bf16_bits_to_f32(raw.view("<u2"))
+            elif info["dtype"] in ("F32", "F64", "F16"):
+                arr = raw.view({"F32": "<f4", "F64": "<f8", "F16": "<f2"}[info["dtype"]])
+            else:
+                raise ValueError(f"{path}: tensor {name}: dtype {info['dtype']} is not a float type")
+            with torch.no_grad():
+                params[fw].copy_(torch.from_numpy(np.ascontiguousarray(arr).reshape(shape)))
+    missing = sorted(set(params) - seen)
+    if missing:
+        raise ValueError(f"{export_dir}: base weights missing: {missing}")
 
 
 def load_stats(export_dir):
@@ -404,8 +447,13 @@ def sigmas(k, shift):
 
 
 class FastWAMReference:
-    def __init__(self, export_dir):
+    def __init__(self, export_dir, dtype=DT, merge_lora=False):
+        """dtype: the model's weights and activations (float64 for the goldens; bench/peers runs float32 and
+        bfloat16, with sinusoids, RoPE angles and the denoising state kept in float32 and the scheduler in
+        float32). merge_lora: fold every adapter into its weight, W + s B A in float64, as a deployment does."""
         self.dir = export_dir
+        self.dtype = dtype
+        self.state_dtype = DT if dtype == DT else torch.float32
         with open(os.path.join(export_dir, "config.json")) as f:
             self.config = json.load(f)
         cfg = self.config
@@ -418,13 +466,19 @@ class FastWAMReference:
         self.shift = float(cfg["schedule"]["shift"])
         self.budgets = list(cfg.get("budgets", list(range(1, 11))))
         self.switch = AdapterSwitch()
-        self.model = FastWAM(cfg, self.switch)
-        self.model.load_state_dict(load_base_weights(export_dir), strict=True)
+        self.model = FastWAM(cfg, self.switch, dtype)
+        if dtype == DT:
+            self.model.load_state_dict(load_base_weights(export_dir), strict=True)
+        else:
+            copy_base_weights(self.model, export_dir)
         self.model.eval()
         self.interval_embedding = None
         self.adapted = []
         self._load_adapter()
-        self.sched = self._load_scheduler()
+        if merge_lora:
+            self._merge_lora()
+        self._lora_to_dtype()
+        self.sched = self._load_scheduler().to(self.state_dtype)
         self.stats = load_stats(export_dir)
 
     # ---- loading
@@ -476,9 +530,34 @@ class FastWAMReference:
             raise ValueError(f"adapter_model.safetensors: keys match no base projection: {unknown}")
         if ie_state:
             ie.load_state_dict(ie_state, strict=True)
-            self.interval_embedding = ie
+            self.interval_embedding = ie.to(self.dtype)
         elif self.gate != 0:
             raise ValueError("adapter_model.safetensors: interval_embedding missing but interval.gate != 0")
+
+    @torch.no_grad()
+    def _merge_lora(self):
+        modules = dict(self.model.named_modules())
+        for p in self.adapted:
+            mod = modules[p]
+            a_, b_, scale, bias_delta = mod.lora
+            mod.weight.copy_(mod.weight.to(DT) + scale * (b_ @ a_))
+            if bias_delta is not None:
+                mod.bias.copy_(mod.bias.to(DT) + bias_delta)
+            mod.lora = None
+
+    def _lora_to_dtype(self):
+        modules = dict(self.model.named_modules())
+        for p in self.adapted:
+            if modules[p].lora is not None:
+                a_, b_, scale, bias_delta = modules[p].lora
+                modules[p].lora = (a_.to(self.dtype), b_.to(self.dtype), scale,
+                                   None if bias_delta is None else bias_delta.to(self.dtype))
+
+    def _in(self, x):
+        return _t(x, self.dtype)
+
+    def _sinusoid(self, t, freq_dim):
+        return sinusoid(t, freq_dim, self.state_dtype).to(self.dtype)
 
     def _load_scheduler(self):
         path = os.path.join(self.dir, "scheduler.safetensors")
@@ -505,19 +584,19 @@ class FastWAMReference:
         vid, act = m.mixtures["video"], m.mixtures["action"]
         heads, d = self.heads, self.d
         mask = torch.as_tensor(np.asarray(context_mask)).reshape(-1) != 0
-        ctx = torch.cat([_t(text), m.proprio_encoder(_t(state_normalized).reshape(1, -1))], dim=0)
+        ctx = torch.cat([self._in(text), m.proprio_encoder(self._in(state_normalized).reshape(1, -1))], dim=0)
         out = {"context_mask": mask}
         # the action expert's cross-attention K/V
         ctx_a = act.text_embedding(ctx)
         for n, blk in enumerate(act.blocks):
             out[f"action.{n}.cross_k"], out[f"action.{n}.cross_v"] = blk.cross_kv(ctx_a)
         # the video prefix at t = 0
-        lat = _t(obs_latent)[None]
+        lat = self._in(obs_latent)[None]
         emb = vid.patch_embedding(lat)[0]  # [C, f, h, w]
         c, fr, hp, wp = emb.shape
         x = emb.permute(1, 2, 3, 0).reshape(fr * hp * wp, c)  # (f, h, w) order, w fastest
         angles = rope_angles_video(self._video_coords(fr, hp, wp), d)
-        e_v = vid.time_embedding(sinusoid(0.0, self.v["freq_dim"]))
+        e_v = vid.time_embedding(self._sinusoid(0.0, self.v["freq_dim"]))
         t_proj = vid.time_projection(e_v)
         ctx_v = vid.text_embedding(ctx)
         for n, blk in enumerate(vid.blocks):
@@ -539,12 +618,14 @@ class FastWAMReference:
         self.switch.enabled = not teacher
         act = self.model.mixtures["action"]
         heads, d, fd = self.heads, self.d, self.a["freq_dim"]
-        t, r = float(t), float(r)
-        e = act.time_embedding(sinusoid(t, fd))
+        # numbers, or 0-dim tensors when bench/peers traces this step for ONNX
+        t = t if isinstance(t, torch.Tensor) else float(t)
+        r = r if isinstance(r, torch.Tensor) else float(r)
+        e = act.time_embedding(self._sinusoid(t, fd))
         if not teacher and self.interval_embedding is not None:
-            e = (1 - self.gate) * e + self.gate * self.interval_embedding(sinusoid(t - r, fd))
+            e = (1 - self.gate) * e + self.gate * self.interval_embedding(self._sinusoid(t - r, fd))
         t_proj = act.time_projection(e)
-        h = act.action_encoder(_t(x))
+        h = act.action_encoder(self._in(x))
         angles = rope_angles_1d(torch.arange(h.shape[0]), d)
         mask = pro["context_mask"]
         for n, blk in enumerate(act.blocks):
@@ -561,7 +642,8 @@ class FastWAMReference:
     @torch.no_grad()
     def scheduler(self, hidden, velocity, state_n, text, text_mask):
         """-> (risk [M], benefit [B, M])."""
-        return self.sched(_t(hidden), _t(velocity), _t(state_n), _t(text),
+        sd = self.state_dtype
+        return self.sched(_t(hidden, sd), _t(velocity, sd), _t(state_n, sd), _t(text, sd),
                           torch.as_tensor(np.asarray(text_mask)).reshape(-1))
 
     def sigmas(self, k):
@@ -571,7 +653,7 @@ class FastWAMReference:
     def rollout(self, noise, k, pro, preview=None):
         """Fixed budget K (docs/fastwam.md "The policy"): -> (action_normalized [H, A], x0_hat [H, A], velocity
         and hidden of the preview). preview=(velocity, hidden) reuses an already computed u(x_1, 1, 0)."""
-        x1 = _t(noise)
+        x1 = _t(noise, self.state_dtype)
         u_pre, h_pre = preview if preview is not None else self.u(x1, 1.0, 0.0, pro)
         x0_hat = x1 - u_pre
         if k == 1:
@@ -580,7 +662,7 @@ class FastWAMReference:
         x = s[1] * x1 + (1 - s[1]) * x0_hat
         for i in range(1, k):
             vel, _ = self.u(x, float(s[i]), float(s[i + 1]), pro)
-            x = x - (s[i] - s[i + 1]) * vel
+            x = x - (s[i] - s[i + 1]) * vel.to(x.dtype)
         return x, x0_hat, u_pre, h_pre
 
     def normalize_state(self, state):

@@ -23,6 +23,54 @@ from fastwam_reference import (FastWAMReference, apply_rope, encoder_by_hand,  #
 U_CASES = [(1.0, 0.0), (0.75, 0.25), (0.5, 0.5), (0.3, 0.0)]
 TEACHER_CASES = [(0.6, 0.6), (1.0, 1.0)]
 ROLLOUT_BUDGETS = [1, 2, 4, 10]
+ADAPTIVE_SEEDS = range(1000, 1048)  # input seeds searched for the adaptive policy's cases
+ADAPTIVE_MARGIN = 1e-3              # |S - tau| every case keeps, so that float32 cannot flip a comparison
+
+
+def select_budget(risk, benefit, budgets, thresholds):
+    """Eq. risk_threshold: tau_m = easy + (hard - easy) rho_m; K* = the smallest K with S_{K,m} >= tau_m for every m,
+    else the K with the largest sum of S_{K,m} (the smaller on a tie). -> (K*, fallback, margin)."""
+    tau = np.array([t["easy"] + (t["hard"] - t["easy"]) * float(r) for t, r in zip(thresholds, risk)])
+    s = np.asarray(benefit, dtype=np.float64)
+    margin = float(np.min(np.abs(s - tau[None, :])))
+    for i, k in enumerate(budgets):
+        if np.all(s[i] >= tau):
+            return k, False, margin
+    sums = s.sum(axis=1)
+    return budgets[int(np.argmax(sums))], True, margin
+
+
+def adaptive_cases(ref):
+    """Cases of the adaptive policy: inputs, (rho, S), K* and the action, one per branch of the selection
+    with the export's thresholds (K* = 1, an intermediate K, the fallback) where the seeds reach it, and the
+    fallback forced by thresholds no budget meets. Each case keeps ADAPTIVE_MARGIN."""
+    cfg = ref.config
+    budgets = cfg["budgets"]
+    modalities = cfg["scheduler"]["modalities"]
+    own = [cfg["thresholds"][m] for m in modalities]
+    strict = [{"easy": 0.999, "hard": 0.999} for _ in modalities]
+    wanted = {"one": own, "intermediate": own, "fallback": own, "forced_fallback": strict}
+    found = {}
+    for seed in ADAPTIVE_SEEDS:
+        if len(found) == len(wanted):
+            break
+        inp, _, _ = make_inputs(ref, seed)
+        mask_u8 = (inp["text_mask"] != 0).astype(np.uint8)
+        state_n = ref.normalize_state(inp["state"])
+        pro = ref.prologue(inp["text"], np.concatenate([mask_u8, np.ones(1, np.uint8)]), state_n, inp["obs_latent"])
+        preview = ref.u(inp["noise"], 1.0, 0.0, pro)
+        risk, benefit = ref.scheduler(preview[1], preview[0], state_n, inp["text"], mask_u8)
+        for branch, thresholds in wanted.items():
+            if branch in found:
+                continue
+            k, fallback, margin = select_budget(risk.numpy(), benefit.numpy(), budgets, thresholds)
+            kind = "forced_fallback" if thresholds is strict else ("fallback" if fallback else "one" if k == budgets[0] else "intermediate")
+            if kind != branch or margin < ADAPTIVE_MARGIN:
+                continue
+            act_n, _, _, _ = ref.rollout(inp["noise"], k, pro, preview=preview)
+            found[branch] = {"seed": seed, "thresholds": thresholds, "budget": k, "fallback": fallback, "margin": margin,
+                             "inputs": inp, "risk": risk, "benefit": benefit, "action_normalized": act_n}
+    return found
 
 
 def make_inputs(ref, seed):
@@ -124,6 +172,16 @@ def main(argv=None):
                            torch.as_tensor(text_mask_u8))
     checks = self_checks(ref, seq)
 
+    cases = adaptive_cases(ref)
+    case_meta = []
+    for i, (branch, case) in enumerate(sorted(cases.items())):
+        for key in ("noise", "text", "text_mask", "state", "obs_latent"):
+            out.append((f"adaptive.{i}.input.{key}", case["inputs"][key]))
+        out += [(f"adaptive.{i}.risk", case["risk"]), (f"adaptive.{i}.benefit", case["benefit"]),
+                (f"adaptive.{i}.action_normalized", case["action_normalized"])]
+        case_meta.append({"branch": branch, "seed": case["seed"], "budget": case["budget"], "fallback": case["fallback"],
+                          "thresholds": case["thresholds"]})
+
     # float32 storage; the mask stays U8
     final = []
     for name, v in out:
@@ -142,9 +200,11 @@ def main(argv=None):
         "prologue_layers": json.dumps(layers),
         "schedule_shift": json.dumps(ref.shift),
         "adapted_modules": json.dumps(len(ref.adapted)),
+        "adaptive_cases": json.dumps(case_meta),
         "notes": ("float64 reference stored as float32; rollout.K.preview = x0_hat = noise - preview.velocity; "
                   "preview.* = u(noise, 1, 0); teacher.* use the teacher prologue (no adapters); "
-                  "scheduler.* use preview.hidden/velocity, input.state_normalized, input.text, input.text_mask"),
+                  "scheduler.* use preview.hidden/velocity, input.state_normalized, input.text, input.text_mask; "
+                  "adaptive.I.* are whole adaptive calls on their own inputs, described by adaptive_cases"),
     }
     # `wam synth` records what it made, so the C++ tests can synthesize the very same export.
     synth = cfg.get("synth", {})
@@ -160,6 +220,11 @@ def main(argv=None):
     v_s, _ = ref.u(t_x[0], *TEACHER_CASES[0], pro)
     d_st = float((v_s - teacher_vel[0]).abs().max())
     d_k = float((rollouts[ROLLOUT_BUDGETS[-1]] - rollouts[1]).abs().max())
+    for c in case_meta:
+        print(f"  adaptive {c['branch']}: seed {c['seed']}, K* = {c['budget']}, fallback {c['fallback']}")
+    missing = sorted(set(["one", "intermediate", "fallback", "forced_fallback"]) - set(cases))
+    if missing:
+        print(f"  note: no seed in {ADAPTIVE_SEEDS.start}..{ADAPTIVE_SEEDS.stop - 1} reaches the adaptive branch(es) {missing}")
     print(f"  |student - teacher| at {TEACHER_CASES[0]}: {d_st:.3e}; |rollout K={ROLLOUT_BUDGETS[-1]} - K=1|: {d_k:.3e}")
     if d_st == 0:
         print("  warning: student equals teacher (adapters have no effect)")

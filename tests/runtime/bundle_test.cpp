@@ -9,12 +9,15 @@
 #include "base/error.h"
 #include "importer/synth.h"
 #include "runtime/engine_runner.h"
+#include "runtime/reference_runner.h"
+#include "tests/runtime/run_util.h"
 #include "tests/test_util.h"
 
 namespace wam {
 namespace {
 
 using ::testing::HasSubstr;
+using testing::run_call;
 using testing::all_close;
 
 class BundleTest : public ::testing::Test {
@@ -45,12 +48,12 @@ TEST_F(BundleTest, EngineRunOfTheBundleEqualsTheReferenceOnTheExport) {
     const Export ex = load_export(dir_ / "export");
     TensorMap generated;
     const CallInputs in = complete_inputs(ex.config, {}, 5, generated);
-    const ReferenceRunner reference(ex);
+    ReferenceRunner reference(ex);
     EngineSession session(EngineModel::load(path, EngineOptions{std::nullopt, 2}));
     for (int k : {1, 2, 4, 10}) {
-      const CallResult want = reference.run_fixed(in, k);
-      const CallResult got = session.run_fixed(in, k);
-      EXPECT_EQ(got.evaluations, k);
+      const CallOutputs want = run_call(reference, in, testing::fixed_budget(k));
+      const CallOutputs got = run_call(session, in, testing::fixed_budget(k));
+      EXPECT_EQ(got.view.evaluations, k);
       const double atol = dtype == DType::BF16 ? 0.02 : testing::kAtol, rtol = dtype == DType::BF16 ? 0.01 : testing::kRtol;
       EXPECT_TRUE(all_close(got.action_normalized, want.action_normalized, atol, rtol)) << k << " " << dtype_name(dtype);
       EXPECT_TRUE(all_close(got.preview, want.preview, atol, rtol)) << k;
@@ -64,8 +67,8 @@ TEST_F(BundleTest, IsValidSafetensorsWithTheManifestInItsMetadata) {
   EXPECT_EQ(file.metadata().at("wam.format"), "anystep-wam-bundle");
   EXPECT_EQ(file.metadata().at("wam.format_version"), "1");
   const auto manifest = nlohmann::json::parse(file.metadata().at("wam.manifest"));
-  EXPECT_EQ(manifest.at("intervals").size(), 46u);
-  EXPECT_EQ(manifest.at("graphs").at("step_constants").size(), 46u);
+  EXPECT_EQ(manifest.at("intervals").size(), 55u);
+  EXPECT_EQ(manifest.at("graphs").at("step_constants").size(), 55u);
   for (const auto& entry : std::filesystem::directory_iterator(dir_.path()))
     EXPECT_EQ(entry.path().filename().string().find(".tmp-"), std::string::npos) << entry.path();
 }
@@ -79,7 +82,7 @@ TEST_F(BundleTest, RefusesToOverwriteWithoutForce) {
   o.force = true;
   o.budgets = {1, 4};
   convert_export(dir_ / "export", dir_ / "m.wamb", o);
-  EXPECT_EQ(Bundle::open(dir_ / "m.wamb").intervals().size(), 1u + 3u);
+  EXPECT_EQ(Bundle::open(dir_ / "m.wamb").intervals().size(), 1u + 4u);
 }
 
 TEST_F(BundleTest, RejectsABudgetTheExportDoesNotHave) {
@@ -126,7 +129,7 @@ TEST_F(BundleTest, RejectsABudgetNotCompiledIn) {
   TensorMap generated;
   const CallInputs in = complete_inputs(ex.config, {}, 5, generated);
   EngineSession session(EngineModel::load(dir_ / "m.wamb", EngineOptions{std::nullopt, 1}));
-  EXPECT_THAT(error_of([&] { session.run_fixed(in, 4); }), HasSubstr("budget 4 was not compiled into"));
+  EXPECT_THAT(error_of([&] { run_call(session, in, testing::fixed_budget(4)); }), HasSubstr("budget 4 is not one this model can run"));
 }
 
 // --keep-lora keeps the side paths (same actions as the fused bundle) and adds the teacher, whose velocity
@@ -147,8 +150,8 @@ TEST_F(BundleTest, KeepLoraBundleServesStudentAndTeacher) {
   const CallInputs in = complete_inputs(ex.config, {}, 9, generated);
   EngineSession keep_session(EngineModel::load(dir_ / "keep.wamb", EngineOptions{std::nullopt, 2}));
   EngineSession fused_session(EngineModel::load(dir_ / "fused.wamb", EngineOptions{std::nullopt, 2}));
-  EXPECT_TRUE(all_close(keep_session.run_fixed(in, 4).action_normalized, fused_session.run_fixed(in, 4).action_normalized,
-                        testing::kAtol, testing::kRtol));
+  EXPECT_TRUE(all_close(run_call(keep_session, in, testing::fixed_budget(4)).action_normalized,
+                        run_call(fused_session, in, testing::fixed_budget(4)).action_normalized, testing::kAtol, testing::kRtol));
 
   const ReferenceRunner teacher(ex, /*teacher=*/true);
   const TensorMap context = teacher.prologue(in);

@@ -166,8 +166,8 @@ TEST(Normalization, DenormalizeActionInvertsPerColumn) {
   const std::vector<double> mean = {0.5, -1.0, 10.0}, std = {2.0, 0.25, 3.0};
   std::vector<float> action(size_t(H * A));
   for (size_t i = 0; i < action.size(); ++i) action[i] = float(std::sin(double(i)) * 2.0);
-  const std::vector<float> robot = denormalize_action(action, mean, std, A);
-  ASSERT_EQ(robot.size(), action.size());
+  std::vector<float> robot(action.size());
+  denormalize_action(action.data(), action.size(), mean, std, robot.data());
   for (int64_t h = 0; h < H; ++h)
     for (int64_t a = 0; a < A; ++a) {
       const size_t i = size_t(h * A + a);

@@ -83,8 +83,18 @@ class Cli : public ::testing::Test {
     return model_;
   }
 
+  // The tiny export converted to a bundle, once per test.
+  const fs::path& bundle() {
+    if (bundle_.empty()) {
+      bundle_ = tmp / "model.wamb";
+      const Result r = wam({"convert", model().string(), "-o", bundle_.string()});
+      EXPECT_EQ(r.code, 0) << r;
+    }
+    return bundle_;
+  }
+
   testing::TempDir tmp;
-  fs::path model_;
+  fs::path model_, bundle_;
 };
 
 TEST_F(Cli, SynthThenInspectJson) {
@@ -176,7 +186,7 @@ TEST_F(Cli, RunWritesOutputsAndGeneratedInputs) {
   const fs::path out = tmp / "out.safetensors";
   const Result r = wam({"run", model().string(), "--policy", "fixed:4", "-o", out.string()});
   ASSERT_EQ(r.code, 0) << r;
-  EXPECT_NE(r.out.find("budget 4: 4 denoiser evaluations"), std::string::npos) << r;
+  EXPECT_NE(r.out.find("fixed:4: budget 4, 4 denoiser evaluations"), std::string::npos) << r;
   const SafetensorsFile f = SafetensorsFile::open(out);
   for (const char* name : {"action", "action_normalized", "preview"}) {
     ASSERT_TRUE(f.contains(name)) << name;
@@ -193,7 +203,8 @@ TEST_F(Cli, RunWritesOutputsAndGeneratedInputs) {
   EXPECT_EQ(f.entry("text").shape, (Shape{8, 32}));
   EXPECT_EQ(f.entry("state").shape, (Shape{14}));
   EXPECT_EQ(f.entry("obs_latent").shape, (Shape{8, 1, 4, 6}));
-  EXPECT_EQ(f.entries().size(), 8u);
+  EXPECT_EQ(f.entries().size(), 7u + 4u);  // the outputs (docs/run-io.md) and the four generated inputs
+  EXPECT_EQ(f.tensor("evaluations").data_as<int32_t>()[0], 4);
   EXPECT_EQ(f.metadata().at("policy"), "fixed:4");
   EXPECT_EQ(f.metadata().at("seed"), "0");
   // Budgets 1 and 4 differ; the preview is the same (it does not depend on the budget).
@@ -218,7 +229,7 @@ TEST_F(Cli, RunReproducesFromItsOwnOutput) {
   }
   // Nothing was generated the second time: every input came from the file.
   EXPECT_FALSE(b.contains("noise"));
-  EXPECT_EQ(b.entries().size(), 4u);
+  EXPECT_EQ(b.entries().size(), 7u);
   // A different seed without --inputs gives a different action.
   const fs::path other = tmp / "other.safetensors";
   ASSERT_EQ(wam({"run", model().string(), "--policy", "fixed:4", "--seed", "6", "-o", other.string()}).code, 0);
@@ -287,7 +298,7 @@ TEST_F(Cli, SynthBadOptions) {
 
 TEST_F(Cli, RunRejectsBadPolicies) {
   const std::string out = (tmp / "out.safetensors").string();
-  EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "fixed:11", "-o", out}, {"--policy", "11", "not one of"}));
+  EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "fixed:11", "-o", out}, {"fixed:11", "budget 11", "not one this model can run"}));
   EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "bogus", "-o", out}, {"--policy", "'bogus'", "fixed:K"}));
   EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "fixed:", "-o", out}, {"--policy", "'fixed:'"}));
   EXPECT_FALSE(fs::exists(out));
@@ -313,6 +324,92 @@ TEST_F(Cli, UsageErrorsExitNonZero) {
   const Result help = wam({"--help"});
   EXPECT_EQ(help.code, 0) << help;
   EXPECT_NE(help.out.find("synth"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace wam
+
+namespace wam {
+namespace {
+
+TEST_F(Cli, RunAdaptiveAndGateOnTheEngineAndTheReference) {
+  for (const fs::path& m : {bundle(), model()}) {
+    const fs::path out = tmp / "adaptive.safetensors";
+    const Result r = wam({"run", m.string(), "--policy", "adaptive", "--seed", "3", "-o", out.string(), "--json"});
+    ASSERT_EQ(r.code, 0) << r;
+    const auto j = nlohmann::json::parse(r.out);
+    const int budget = j["budget"];
+    EXPECT_GE(budget, 1);
+    EXPECT_LE(budget, 10);
+    EXPECT_EQ(j["evaluations"], budget);  // exactly K* denoiser evaluations, the preview included
+    EXPECT_EQ(j["step_ms"].size(), size_t(budget));
+    const SafetensorsFile f = SafetensorsFile::open(out);
+    EXPECT_EQ(f.entry("risk").shape, (Shape{1}));
+    EXPECT_EQ(f.entry("benefit").shape, (Shape{10, 1}));
+    const float rho = f.tensor("risk").data_as<float>()[0];
+    EXPECT_GT(rho, 0.0f);
+    EXPECT_LT(rho, 1.0f);
+
+    const fs::path gate = tmp / "gate.safetensors";
+    const Result g = wam({"run", m.string(), "--policy", "gate", "-o", gate.string(), "--json"});
+    ASSERT_EQ(g.code, 0) << g;
+    const auto gj = nlohmann::json::parse(g.out);
+    const int n = gj["budget"];
+    EXPECT_EQ(gj["evaluations"], n == 1 ? 1 : 1 + n);  // the probe, then a complete N-step rerun
+    EXPECT_EQ(SafetensorsFile::open(gate).entry("frames").shape, (Shape{3, 48, 64, 3}));  // generated, kept
+  }
+}
+
+TEST_F(Cli, RunRejectsNonFiniteInputsUnlessAllowed) {
+  const fs::path inputs = tmp / "in.safetensors";
+  std::vector<float> noise(8 * 14, 0.5f);
+  noise[17] = std::nanf("");
+  write_safetensors(inputs, {{"noise", Tensor::from_f32({8, 14}, noise)}});
+  const std::string out = (tmp / "out.safetensors").string();
+  EXPECT_TRUE(fails_with({"run", bundle().string(), "--inputs", inputs.string(), "--policy", "fixed:2", "-o", out}, {"noise", "non-finite", "index 17"}));
+  EXPECT_FALSE(fs::exists(out));
+  const Result r = wam({"run", bundle().string(), "--inputs", inputs.string(), "--policy", "fixed:2", "-o", out, "--allow-nonfinite"});
+  EXPECT_EQ(r.code, 0) << r;
+}
+
+TEST_F(Cli, RunDeadlineLowersTheBudgetAndSaysSo) {
+  const std::string out = (tmp / "out.safetensors").string();
+  const Result r = wam({"run", bundle().string(), "--policy", "fixed:10", "--deadline-ms", "0.000001", "-o", out, "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["requested_budget"], 10);
+  EXPECT_EQ(j["budget"], 1);  // nothing fits: the cheapest budget
+  EXPECT_EQ(j["deadline_lowered"], true);
+  EXPECT_TRUE(fails_with({"run", bundle().string(), "--deadline-ms", "-3", "-o", out}, {"deadline_ms", "-3"}));
+}
+
+TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
+  const fs::path json = tmp / "bench.json", plot = tmp / "bench.png";
+  const Result r = wam({"bench", bundle().string(), "--budgets", "1-2,4", "--calls", "3", "--warmup", "1", "--threads", "1",
+                        "--json", json.string(), "--plot", plot.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  std::ifstream in(json);
+  const auto j = nlohmann::json::parse(in);
+  EXPECT_EQ(j["threads"], 1);
+  ASSERT_EQ(j["budgets"].size(), 3u);
+  EXPECT_EQ(j["budgets"][2]["budget"], 4);
+  EXPECT_EQ(j["budgets"][2]["evaluations"], 4.0);
+  for (const char* key : {"prologue_ms", "step_ms", "call_ms"})
+    for (const char* p : {"p50", "p90", "p99", "max"}) EXPECT_TRUE(j["budgets"][0][key].contains(p)) << key << " " << p;
+  ASSERT_EQ(j["policies"].size(), 2u);
+  EXPECT_EQ(j["policies"][0]["policy"], "adaptive");
+  EXPECT_EQ(j["policies"][1]["policy"], "gate");
+  for (const auto& p : j["policies"]) {
+    int calls = 0;
+    for (const auto& [k, n] : p["budget_histogram"].items()) calls += n.get<int>();
+    EXPECT_EQ(calls, 3) << p.dump();
+    EXPECT_GE(p["mean_budget"].get<double>(), 1.0);
+    EXPECT_TRUE(p["scheduler_ms"].contains("p99"));
+  }
+  EXPECT_GT(fs::file_size(plot), 1000u);
+  EXPECT_TRUE(fails_with({"bench", bundle().string(), "--policy", "adaptive,bogus"}, {"--policy", "bogus"}));
+  EXPECT_TRUE(fails_with({"bench", bundle().string(), "--budgets", "3-1"}, {"--budgets", "3-1"}));
+  EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
 }
 
 }  // namespace

@@ -1,0 +1,27 @@
+// Budget selection (paper Sec. 4.3, eq:risk_threshold) and the deadline filter; Policy itself is public (wam/wam.hpp).
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "graph/model_config.h"
+#include "wam/wam.hpp"
+
+namespace wam {
+
+struct BudgetChoice {
+  int budget = 0;
+  bool fallback = false;  // no allowed budget met every threshold: the one with the largest summed benefit
+};
+
+// eq:risk_threshold: tau_m = tau_easy_m + (tau_hard_m - tau_easy_m) * rho_m; K* = the smallest allowed budget with
+// S_{K,m} >= tau_m for every modality m, else the allowed budget with the largest sum over m of S_{K,m} (the
+// smaller on a tie). `risk` is [M], `benefit` [B, M] for `budgets` (B ascending), `allowed` [B] (null = all);
+// at least one budget must be allowed. Thresholds come in the scheduler's modality order.
+BudgetChoice select_budget(const float* risk, const float* benefit, const std::vector<int>& budgets,
+                           const std::vector<Thresholds>& thresholds, const bool* allowed = nullptr);
+
+// The thresholds of `config` in the order of config.scheduler.modalities (throws wam::Error if one is missing).
+std::vector<Thresholds> modality_thresholds(const ModelConfig& config);
+
+}  // namespace wam
