@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "base/error.h"
+#include "engine/profiler.h"
 
 namespace wam {
 
@@ -73,7 +74,14 @@ EngineSession::~EngineSession() = default;
 
 void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions& options) {
   profiler_ = options.profiler;
-  runner_->run(inputs, outputs, options);
+  static constexpr const char* kCallName[] = {"adaptive", "fixed", "gate"};  // names must outlive the profiler
+  ProfileScope call(profiler_, ProfileKind::call, kCallName[int(options.policy.kind)]);
+  try {
+    runner_->run(inputs, outputs, options);
+  } catch (...) {
+    profiler_ = nullptr;
+    throw;
+  }
   profiler_ = nullptr;
 }
 
@@ -93,15 +101,18 @@ void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const
 void EngineSession::prologue(const Inputs& in, const float* state_normalized) {
   const Plan& p = model_->prologue();
   write_prologue_inputs(p, context_.data(), in, state_normalized);
-  p.run(context_.data(), context_.scratch(), pool_);
+  ProfileScope step(profiler_, ProfileKind::step, "prologue", p.name().c_str());
+  p.run(context_.data(), context_.scratch(), pool_, nullptr, profiler_);
 }
 
 void EngineSession::velocity(const float* x, double t, double r, float* u, float* hidden) {
-  const Plan& s = model_->step(model_->interval_index(t, r));
+  const size_t interval = model_->interval_index(t, r);
+  const Plan& s = model_->step(interval);
   std::byte* arena = work_.data();
   std::memcpy(arena + s.input("x").offset, x, s.input("x").bytes());
   std::memcpy(arena + s.input("context_mask").offset, context_mask_.data(), context_mask_.size());
-  s.run(arena, work_.scratch(), pool_, externals_.data());
+  ProfileScope step(profiler_, ProfileKind::step, model_->bundle().intervals()[interval].label.c_str(), s.name().c_str());
+  s.run(arena, work_.scratch(), pool_, externals_.data(), profiler_);
   const Plan::Slot& velocity = s.output("velocity");
   std::memcpy(u, arena + velocity.offset, velocity.bytes());
   if (hidden) {
@@ -121,7 +132,8 @@ void EngineSession::scheduler(const float* hidden, const float* velocity, const 
   put("text", in.text.data());
   uint8_t* mask = reinterpret_cast<uint8_t*>(arena + p.input("text_mask").offset);
   for (size_t i = 0; i < p.input("text_mask").bytes(); ++i) mask[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[i] != 0);
-  p.run(arena, scheduler_.scratch(), pool_);
+  ProfileScope step(profiler_, ProfileKind::step, "scheduler", p.name().c_str());
+  p.run(arena, scheduler_.scratch(), pool_, nullptr, profiler_);
   std::memcpy(risk, arena + p.output("risk").offset, p.output("risk").bytes());
   std::memcpy(benefit, arena + p.output("benefit").offset, p.output("benefit").bytes());
 }

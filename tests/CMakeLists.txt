@@ -83,3 +83,9 @@ wam_test(profiler_test
 wam_test(gate_allocation_test
   SOURCES runtime/gate_allocation_test.cpp
   LIBS wam_runtime)
+
+# The embedding API on a bundle: concurrent sessions, zero allocations per call (its own binary: it
+# replaces the global operator new).
+wam_test(session_test
+  SOURCES runtime/session_test.cpp
+  LIBS wam_runtime)

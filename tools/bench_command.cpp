@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include "base/error.h"
+#include "engine/profiler.h"
 #include "runtime/engine_runner.h"
 #include "tools/bench_plot.h"
 #include "tools/commands.h"
@@ -61,7 +62,7 @@ struct Samples {
 Command add_bench_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("bench", "time prologue, steps and whole calls of a bundle per budget and per policy");
   struct Args {
-    std::string model, budgets = "1-10", policies, json_file, isa, plot;
+    std::string model, budgets = "1-10", policies, json_file, isa, plot, trace;
     int calls = 20, warmup = 3, threads = ThreadPool::default_threads();
   };
   auto a = std::make_shared<Args>();
@@ -74,11 +75,12 @@ Command add_bench_command(CLI::App& app) {
   cmd->add_option("--isa", a->isa, "force a kernel ISA");
   cmd->add_option("--json", a->json_file, "write the results as JSON to this file");
   cmd->add_option("--plot", a->plot, "draw call latency against budget, with the policies' points, to this PNG");
+  cmd->add_option("--trace", a->trace, "profile the timed calls: Chrome trace JSON here, per-op summary in --json");
   return {cmd, [a] {
     if (a->calls < 1 || a->warmup < 0) fail("--calls must be >= 1 and --warmup >= 0");
     namespace fs = std::filesystem;
     if (!a->plot.empty() && fs::path(a->plot).extension() != ".png") fail("--plot: ", a->plot, ": expected a .png file name");
-    for (const std::string& f : {a->plot, a->json_file})  // fail before minutes of timing, not after
+    for (const std::string& f : {a->plot, a->json_file, a->trace})  // fail before minutes of timing, not after
       if (!f.empty() && !fs::is_directory(fs::absolute(f).parent_path())) fail(f, ": its directory does not exist");
     std::optional<kernels::Isa> isa;
     if (!a->isa.empty() && !(isa = kernels::isa_from_name(a->isa))) fail("--isa: unknown ISA '", a->isa, "'");
@@ -101,6 +103,8 @@ Command add_bench_command(CLI::App& app) {
 
     EngineSession session(model);
     CallOutputs out(config);
+    std::unique_ptr<Profiler> profiler;
+    if (!a->trace.empty()) profiler = std::make_unique<Profiler>(size_t(1) << 20);
     const double step_flops = double(model->step(0).stats().flops);
     std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per row after "
               << a->warmup << " warm-up; inputs vary by seed\n"
@@ -120,6 +124,7 @@ Command add_bench_command(CLI::App& app) {
         if (tty) std::cerr << "\r" << name << ": call " << call + 1 << "/" << a->warmup + a->calls << std::flush;
         TensorMap generated;
         const CallInputs in = complete_inputs(config, {}, uint64_t(call), generated, policy.kind == Policy::Kind::gate);
+        options.profiler = call < a->warmup ? nullptr : profiler.get();  // the timed calls only
         session.run(input_views(in), out.view, options);
         if (call < a->warmup) continue;
         const Outputs& o = out.view;
@@ -164,11 +169,16 @@ Command add_bench_command(CLI::App& app) {
       std::cout << p["policy"].get<std::string>() << " budgets " << p["budget_histogram"].dump() << ", scheduler "
                 << 100.0 * p["scheduler_share"].get<double>() << "% of a call\n";
     if (!a->json_file.empty()) {
-      const json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
-                      {"warmup", a->warmup}, {"budgets", fixed_rows}, {"policies", policy_rows}};
+      json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
+                {"warmup", a->warmup}, {"budgets", fixed_rows}, {"policies", policy_rows}};
+      if (profiler) j["profile"] = profiler->summary();
       std::ofstream file(a->json_file);
       file << j.dump(2) << "\n";
       if (!file) fail(a->json_file, ": cannot write");
+    }
+    if (profiler) {
+      profiler->write_chrome_trace(a->trace);
+      if (profiler->dropped()) std::cerr << "trace: " << profiler->dropped() << " events did not fit the profiler's buffer (fewer --calls or rows)\n";
     }
     if (!a->plot.empty()) write_latency_plot(a->plot, fixed_points, policy_points, cat(a->model, " (", kernels::isa_name(model->isa()), ", ", a->threads, " threads)"));
     return 0;

@@ -5,6 +5,7 @@
 
 #include "base/error.h"
 #include "importer/safetensors.h"
+#include "engine/profiler.h"
 #include "runtime/engine_runner.h"
 #include "runtime/reference_runner.h"
 #include "tools/commands.h"
@@ -14,7 +15,7 @@ namespace wam {
 Command add_run_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
-    std::string model, inputs, output, policy = "adaptive", isa;
+    std::string model, inputs, output, policy = "adaptive", isa, trace;
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
     double deadline_ms = 0;
@@ -33,6 +34,7 @@ Command add_run_command(CLI::App& app) {
   cmd->add_option("--threads", a->threads, "threads of the engine's pool (default: the machine's cores)");
   cmd->add_option("--isa", a->isa, "force a kernel ISA: portable | avx2 | avx512 | avx512bf16 | amx (default: the best, or WAM_ISA)");
   cmd->add_flag("--json", a->json, "print a JSON summary");
+  cmd->add_option("--trace", a->trace, "profile the call (engine): write a Chrome trace JSON (Perfetto, chrome://tracing) here");
   return {cmd, [a] {
     namespace fs = std::filesystem;
     if (fs::exists(a->output) && fs::is_directory(a->output)) fail(a->output, ": is a directory");
@@ -70,6 +72,12 @@ Command add_run_command(CLI::App& app) {
                                            [&] { return complete_inputs(config, given, a->seed, generated, options.policy.kind == Policy::Kind::gate); });
     const auto loaded = std::chrono::steady_clock::now();
     CallOutputs result(config);
+    std::unique_ptr<Profiler> profiler;
+    if (!a->trace.empty()) {
+      if (!bundle) fail("--trace: profiles the engine; ", a->model, " is an export directory (convert it to a bundle)");
+      profiler = std::make_unique<Profiler>();
+      options.profiler = profiler.get();
+    }
     if (bundle) EngineSession(engine).run(input_views(inputs), result.view, options);
     else ReferenceRunner(*model, a->teacher).run(input_views(inputs), result.view, options);
     const auto done = std::chrono::steady_clock::now();
@@ -80,6 +88,7 @@ Command add_run_command(CLI::App& app) {
     for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
     write_safetensors(a->output, out, {{"policy", options.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
 
+    if (profiler) profiler->write_chrome_trace(a->trace);
     const double load_ms = std::chrono::duration<double, std::milli>(loaded - start).count();
     const double call_ms = std::chrono::duration<double, std::milli>(done - loaded).count();
     if (a->json) {
@@ -89,6 +98,7 @@ Command add_run_command(CLI::App& app) {
                           {"risk", result.risk.to_f32()}, {"load_ms", load_ms}, {"call_ms", call_ms},
                           {"prologue_ms", r.prologue_ms}, {"scheduler_ms", r.scheduler_ms}, {"step_ms", r.step_ms}};
       for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
+      if (profiler) j["profile"] = profiler->summary();
       std::cout << j.dump(2) << "\n";
     } else {
       std::cout << options.policy.name() << ": budget " << r.budget << ", " << r.evaluations << " denoiser evaluations (" << executor

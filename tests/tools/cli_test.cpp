@@ -360,6 +360,20 @@ TEST_F(Cli, RunAdaptiveAndGateOnTheEngineAndTheReference) {
   }
 }
 
+TEST_F(Cli, RunTraceWritesAChromeTraceOfTheCall) {
+  const fs::path trace = tmp / "trace.json";
+  const Result r = wam({"run", bundle().string(), "--policy", "fixed:2", "-o", (tmp / "o.safetensors").string(), "--trace", trace.string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["profile"]["steps"]["preview"]["count"], 1);
+  std::ifstream in(trace);
+  const auto t = nlohmann::json::parse(in);
+  int calls = 0, steps = 0;
+  for (const auto& e : t["traceEvents"]) calls += e.value("cat", "") == "call", steps += e.value("cat", "") == "step";
+  EXPECT_EQ(calls, 1);
+  EXPECT_EQ(steps, 3);  // the prologue and two evaluations
+  EXPECT_TRUE(fails_with({"run", model().string(), "-o", (tmp / "p.safetensors").string(), "--trace", trace.string()}, {"--trace", "export directory"}));
+}
+
 TEST_F(Cli, RunRejectsNonFiniteInputsUnlessAllowed) {
   const fs::path inputs = tmp / "in.safetensors";
   std::vector<float> noise(8 * 14, 0.5f);
@@ -384,9 +398,9 @@ TEST_F(Cli, RunDeadlineLowersTheBudgetAndSaysSo) {
 }
 
 TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
-  const fs::path json = tmp / "bench.json", plot = tmp / "bench.png";
+  const fs::path json = tmp / "bench.json", plot = tmp / "bench.png", trace = tmp / "trace.json";
   const Result r = wam({"bench", bundle().string(), "--budgets", "1-2,4", "--calls", "3", "--warmup", "1", "--threads", "1",
-                        "--json", json.string(), "--plot", plot.string()});
+                        "--json", json.string(), "--plot", plot.string(), "--trace", trace.string()});
   ASSERT_EQ(r.code, 0) << r;
   std::ifstream in(json);
   const auto j = nlohmann::json::parse(in);
@@ -407,6 +421,13 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
     EXPECT_TRUE(p["scheduler_ms"].contains("p99"));
   }
   EXPECT_GT(fs::file_size(plot), 1000u);
+  // The profile of the timed calls: one call event per timed call of every row, ops with FLOPs.
+  EXPECT_EQ(j["profile"]["calls"]["fixed"]["count"], 9);
+  EXPECT_EQ(j["profile"]["calls"]["adaptive"]["count"], 3);
+  EXPECT_GT(j["profile"]["ops"]["Linear"]["flops"].get<double>(), 0.0) << j["profile"]["ops"].dump();
+  std::ifstream trace_in(trace);
+  const auto t = nlohmann::json::parse(trace_in);
+  EXPECT_GT(t["traceEvents"].size(), 100u);
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--policy", "adaptive,bogus"}, {"--policy", "bogus"}));
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--budgets", "3-1"}, {"--budgets", "3-1"}));
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
