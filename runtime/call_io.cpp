@@ -156,6 +156,11 @@ void check_call(const ModelConfig& c, const Inputs& in, const Outputs& out, cons
   check_values("obs_latent", in.obs_latent);
 }
 
+void fill_context_mask(const Inputs& in, int64_t text_len, bool with_proprio, uint8_t* out) {
+  for (int64_t i = 0; i < text_len; ++i) out[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[size_t(i)] != 0);
+  if (with_proprio) out[text_len] = 1;
+}
+
 void normalize_state(const float* state, const std::vector<double>& mean, const std::vector<double>& std, float* out) {
   for (size_t i = 0; i < mean.size(); ++i) out[i] = float(std::clamp((double(state[i]) - mean[i]) / (std[i] + 1e-8), -5.0, 5.0));
 }

@@ -47,6 +47,10 @@ constexpr float kInputLimit = 1e18f;
 // Throws unless every value is finite (the check of outputs, after a call).
 void check_finite(const char* name, const float* data, size_t count);
 
+// The attention masks of a call: `text_mask` (all valid when empty) as 0 / 1 into out[0, L), and for the
+// context mask [L + 1] (with_proprio) a final 1 for the proprio token, which is always attended.
+void fill_context_mask(const Inputs& inputs, int64_t text_len, bool with_proprio, uint8_t* out);
+
 // z-score with the export's statistics (docs/export-format.md, stats.json); state is clamped to +-5 after
 // normalizing, as FastWAM does.
 void normalize_state(const float* state, const std::vector<double>& mean, const std::vector<double>& std, float* out);

@@ -92,10 +92,8 @@ void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const
   put("obs_latent", in.obs_latent.data());
   put("state", state_normalized);
   // The steps read the mask too, but the prologue's planner may reuse its input slot: keep a copy.
-  uint8_t* mask = context_mask_.data();
-  for (int64_t i = 0; i < c.text_len; ++i) mask[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[size_t(i)] != 0);
-  mask[c.text_len] = 1;  // the proprio token
-  std::memcpy(arena + p.input("context_mask").offset, mask, context_mask_.size());
+  fill_context_mask(in, c.text_len, true, context_mask_.data());
+  std::memcpy(arena + p.input("context_mask").offset, context_mask_.data(), context_mask_.size());
 }
 
 void EngineSession::prologue(const Inputs& in, const float* state_normalized) {
@@ -130,8 +128,7 @@ void EngineSession::scheduler(const float* hidden, const float* velocity, const 
   put("action_velocity", velocity);
   put("state", state_normalized);
   put("text", in.text.data());
-  uint8_t* mask = reinterpret_cast<uint8_t*>(arena + p.input("text_mask").offset);
-  for (size_t i = 0; i < p.input("text_mask").bytes(); ++i) mask[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[i] != 0);
+  fill_context_mask(in, config().text_len, false, reinterpret_cast<uint8_t*>(arena + p.input("text_mask").offset));
   ProfileScope step(profiler_, ProfileKind::step, "scheduler", p.name().c_str());
   p.run(arena, scheduler_.scratch(), pool_, nullptr, profiler_);
   std::memcpy(risk, arena + p.output("risk").offset, p.output("risk").bytes());

@@ -7,10 +7,9 @@
 namespace wam {
 namespace {
 
-Tensor text_mask_tensor(const Inputs& in, int64_t length) {
-  Tensor mask = Tensor::zeros(DType::U8, {length});
-  uint8_t* m = mask.mutable_data_as<uint8_t>();
-  for (int64_t i = 0; i < length; ++i) m[i] = in.text_mask.empty() ? 1 : uint8_t(in.text_mask[size_t(i)] != 0);
+Tensor mask_tensor(const Inputs& in, int64_t text_len, bool with_proprio) {
+  Tensor mask = Tensor::zeros(DType::U8, {text_len + (with_proprio ? 1 : 0)});
+  fill_context_mask(in, text_len, with_proprio, mask.mutable_data_as<uint8_t>());
   return mask;
 }
 
@@ -27,10 +26,7 @@ void ReferenceRunner::run(const Inputs& inputs, Outputs& outputs, const RunOptio
 
 TensorMap ReferenceRunner::prologue_tensors(const Inputs& in, const float* state_normalized) const {
   const ModelConfig& c = model_.config;
-  Tensor mask = Tensor::zeros(DType::U8, {c.context_tokens()});
-  const Tensor text_mask = text_mask_tensor(in, c.text_len);
-  std::copy_n(text_mask.data_as<uint8_t>(), c.text_len, mask.mutable_data_as<uint8_t>());
-  mask.mutable_data_as<uint8_t>()[c.text_len] = 1;  // the proprio token is always attended
+  const Tensor mask = mask_tensor(in, c.text_len, true);
   TensorMap out = run_reference(graphs_.prologue, model_.weights,
                                 {{"text", f32({c.text_len, c.action.text_dim}, in.text.data())},
                                  {"context_mask", mask},
@@ -79,7 +75,7 @@ void ReferenceRunner::scheduler(const float* hidden, const float* velocity, cons
                                        {"action_velocity", f32({c.action.horizon, c.action.action_dim}, velocity)},
                                        {"state", f32({c.proprio_dim}, state_normalized)},
                                        {"text", f32({c.text_len, c.action.text_dim}, in.text.data())},
-                                       {"text_mask", text_mask_tensor(in, c.text_len)}});
+                                       {"text_mask", mask_tensor(in, c.text_len, false)}});
   const std::vector<float> r = out.at("risk").to_f32(), b = out.at("benefit").to_f32();
   std::copy(r.begin(), r.end(), risk);
   std::copy(b.begin(), b.end(), benefit);

@@ -12,25 +12,15 @@
 #include "graph/pipeline.h"
 #include "tests/graph/passes/pass_test_util.h"
 
-namespace {
-std::atomic<long> allocations{0};
-}
-
-void* operator new(std::size_t size) {
-  ++allocations;
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+#include "tests/allocation_counter.h"
 
 namespace wam {
 namespace {
 
 TEST(PlanAllocation, SteadyStateRunsAllocateNothing) {
+#ifdef WAM_SANITIZER_BUILD
+  GTEST_SKIP() << "a sanitizer build keeps its own operator new: allocations are counted in the plain build";
+#endif
   testing::PassFixture f("small");
   const CompiledModel m = compile_model(f.model->config, f.model->student_graphs(), f.model->all_weights(), {false, {1, 4}}, f.ctx.evaluate);
   for (DType dtype : {DType::F32, DType::BF16}) {
@@ -55,9 +45,9 @@ TEST(PlanAllocation, SteadyStateRunsAllocateNothing) {
       for (const auto& s : steps) s->run(work.data(), work.scratch(), pool, externals.data());
     };
     call();  // the first call may warm thread-local state
-    const long before = allocations.load();
+    const long before = testing::allocation_count();
     for (int i = 0; i < 20; ++i) call();
-    EXPECT_EQ(allocations.load() - before, 0) << dtype_name(dtype);
+    EXPECT_EQ(testing::allocation_count() - before, 0) << dtype_name(dtype);
   }
 }
 

@@ -24,39 +24,7 @@
 #include "tests/kernels/kernel_test_util.h"
 #include "tests/test_util.h"
 
-// Sanitizer runtimes define operator new themselves; under them the replacement (and the allocation test) is off.
-#if defined(__has_feature)
-#if __has_feature(thread_sanitizer) || __has_feature(address_sanitizer)
-#define WAM_SANITIZER_BUILD 1
-#endif
-#endif
-#if defined(__SANITIZE_THREAD__) || defined(__SANITIZE_ADDRESS__)
-#define WAM_SANITIZER_BUILD 1
-#endif
-
-namespace {
-std::atomic<long> g_allocations{0};
-}
-
-#ifndef WAM_SANITIZER_BUILD
-namespace {
-void* counted_alloc(std::size_t size) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-// Out of line, so that GCC does not see a `new` expression paired with free() after inlining
-// (-Wmismatched-new-delete false positive on replaced operators).
-[[gnu::noinline]] void counted_free(void* p) noexcept { std::free(p); }
-}  // namespace
-
-void* operator new(std::size_t size) { return counted_alloc(size); }
-void* operator new[](std::size_t size) { return counted_alloc(size); }
-void operator delete(void* p) noexcept { counted_free(p); }
-void operator delete[](void* p) noexcept { counted_free(p); }
-void operator delete(void* p, std::size_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::size_t) noexcept { counted_free(p); }
-#endif
+#include "tests/allocation_counter.h"
 
 namespace wam {
 namespace {
@@ -403,13 +371,13 @@ TEST(Profiler, RecordingAllocatesNothing) {
   Session s(b.graph, b.weights, 2);
   Profiler p;
   profile_calls(s, p, 1);  // warms the plan's and the threads' first-use state
-  const long before = g_allocations.load();
+  const long before = testing::allocation_count();
   for (int i = 0; i < 10; ++i) {
     ProfileScope call(&p, ProfileKind::call, "run_fixed");
     ProfileScope step(&p, ProfileKind::step, "preview");
     s.plan->run(s.arena.data(), s.arena.scratch(), s.pool, nullptr, &p);
   }
-  EXPECT_EQ(g_allocations.load() - before, 0);
+  EXPECT_EQ(testing::allocation_count() - before, 0);
   EXPECT_EQ(p.dropped(), 0u);
 #endif
 }

@@ -19,77 +19,7 @@
 
 #include "base/error.h"
 
-// ---- Counting global operator new/delete (this test binary only) ----------------------------------------------
-// Sanitizer runtimes define operator new themselves; under them the replacement (and the allocation test) is off.
-#if defined(__has_feature)
-#if __has_feature(thread_sanitizer) || __has_feature(address_sanitizer)
-#define WAM_SANITIZER_BUILD 1
-#endif
-#endif
-#if defined(__SANITIZE_THREAD__) || defined(__SANITIZE_ADDRESS__)
-#define WAM_SANITIZER_BUILD 1
-#endif
-
-namespace {
-std::atomic<int64_t> g_allocations{0};
-}  // namespace
-
-#ifndef WAM_SANITIZER_BUILD
-namespace {
-void* counted_alloc(std::size_t size) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  if (size == 0) size = 1;
-  return std::malloc(size);
-}
-void* counted_aligned_alloc(std::size_t size, std::align_val_t align) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  const std::size_t a = std::max(static_cast<std::size_t>(align), sizeof(void*));
-  void* p = nullptr;
-  if (posix_memalign(&p, a, size == 0 ? 1 : size) != 0) return nullptr;
-  return p;
-}
-// Out of line, so that GCC does not see a `new` expression paired with free() after inlining
-// (-Wmismatched-new-delete false positive on replaced operators).
-[[gnu::noinline]] void counted_free(void* p) noexcept { std::free(p); }
-}  // namespace
-
-void* operator new(std::size_t size) {
-  if (void* p = counted_alloc(size)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) {
-  if (void* p = counted_alloc(size)) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t size, const std::nothrow_t&) noexcept { return counted_alloc(size); }
-void* operator new[](std::size_t size, const std::nothrow_t&) noexcept { return counted_alloc(size); }
-void* operator new(std::size_t size, std::align_val_t align) {
-  if (void* p = counted_aligned_alloc(size, align)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size, std::align_val_t align) {
-  if (void* p = counted_aligned_alloc(size, align)) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t size, std::align_val_t align, const std::nothrow_t&) noexcept {
-  return counted_aligned_alloc(size, align);
-}
-void* operator new[](std::size_t size, std::align_val_t align, const std::nothrow_t&) noexcept {
-  return counted_aligned_alloc(size, align);
-}
-void operator delete(void* p) noexcept { counted_free(p); }
-void operator delete[](void* p) noexcept { counted_free(p); }
-void operator delete(void* p, std::size_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::size_t) noexcept { counted_free(p); }
-void operator delete(void* p, const std::nothrow_t&) noexcept { counted_free(p); }
-void operator delete[](void* p, const std::nothrow_t&) noexcept { counted_free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::align_val_t) noexcept { counted_free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { counted_free(p); }
-void operator delete(void* p, std::align_val_t, const std::nothrow_t&) noexcept { counted_free(p); }
-void operator delete[](void* p, std::align_val_t, const std::nothrow_t&) noexcept { counted_free(p); }
-#endif  // WAM_SANITIZER_BUILD
+#include "tests/allocation_counter.h"
 
 namespace wam {
 namespace {
@@ -507,7 +437,7 @@ TEST(ThreadPoolTest, NoHeapAllocationInSteadyState) {
     pool.parallel_for(4096, body);
     pool.parallel_for_aligned(4096, 16, body);
   }
-  const int64_t before = g_allocations.load();
+  const int64_t before = testing::allocation_count();
   for (int i = 0; i < 1000; ++i) {
     pool.parallel_for(static_cast<int64_t>(data.size()), body);
     pool.parallel_for_aligned(4000, 16, body);
@@ -519,12 +449,12 @@ TEST(ThreadPoolTest, NoHeapAllocationInSteadyState) {
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
     pool.parallel_for(4096, body);
   }
-  const int64_t after = g_allocations.load();
+  const int64_t after = testing::allocation_count();
   EXPECT_EQ(after - before, 0) << "parallel_for allocated on the heap";
   EXPECT_DOUBLE_EQ(partial[0] + partial[1] + partial[2] + partial[3], 4096.0);
   // Sanity check that the counter works at all.
   auto* probe = new int(7);
-  EXPECT_GT(g_allocations.load(), after);
+  EXPECT_GT(testing::allocation_count(), after);
   delete probe;
 }
 

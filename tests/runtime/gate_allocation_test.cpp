@@ -12,25 +12,15 @@
 
 #include "runtime/gate.h"
 
-namespace {
-std::atomic<long> allocations{0};
-}
-
-void* operator new(std::size_t size) {
-  ++allocations;
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+#include "tests/allocation_counter.h"
 
 namespace wam {
 namespace {
 
 TEST(GateAllocation, RepeatedEvaluationsAllocateNothing) {
+#ifdef WAM_SANITIZER_BUILD
+  GTEST_SKIP() << "a sanitizer build keeps its own operator new: allocations are counted in the plain build";
+#endif
   GateStats stats;
   for (int i = 0; i < 256; ++i) {
     stats.coordination.push_back(2.0 * i / 256.0);
@@ -48,30 +38,30 @@ TEST(GateAllocation, RepeatedEvaluationsAllocateNothing) {
 
   GateMetric gate;
   vary(0);
-  long before = allocations.load();
+  long before = testing::allocation_count();
   const GateDecision first = gate.evaluate(probe.data(), horizon, action_dim, frames.data(), height, width, stats);
   // The first call builds the scratch: this also shows that the counter sees the allocations it must.
-  EXPECT_GT(allocations.load() - before, 0);
+  EXPECT_GT(testing::allocation_count() - before, 0);
   EXPECT_GE(first.budget, 1);
 
-  before = allocations.load();
+  before = testing::allocation_count();
   int budgets = 0;
   for (int call = 1; call <= 20; ++call) {
     vary(call);
     budgets += gate.evaluate(probe.data(), horizon, action_dim, frames.data(), height, width, stats).budget;
   }
-  EXPECT_EQ(allocations.load() - before, 0);
+  EXPECT_EQ(testing::allocation_count() - before, 0);
   EXPECT_GE(budgets, 20);
 
   // A new frame size reallocates the difference image once, then is steady again.
   const int64_t h2 = 24, w2 = 40;
   std::vector<uint8_t> small(size_t(3 * h2 * w2 * 3), 7);
-  before = allocations.load();
+  before = testing::allocation_count();
   gate.evaluate(probe.data(), horizon, action_dim, small.data(), h2, w2, stats);
-  EXPECT_GT(allocations.load() - before, 0);
-  before = allocations.load();
+  EXPECT_GT(testing::allocation_count() - before, 0);
+  before = testing::allocation_count();
   for (int call = 0; call < 5; ++call) gate.evaluate(probe.data(), horizon, action_dim, small.data(), h2, w2, stats);
-  EXPECT_EQ(allocations.load() - before, 0);
+  EXPECT_EQ(testing::allocation_count() - before, 0);
 }
 
 }  // namespace

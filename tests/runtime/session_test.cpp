@@ -15,37 +15,7 @@
 #include "tests/test_util.h"
 #include "wam/wam.hpp"
 
-// Sanitizer runtimes define operator new themselves; under them the replacement (and the allocation test) is off.
-#if defined(__has_feature)
-#if __has_feature(thread_sanitizer) || __has_feature(address_sanitizer)
-#define WAM_SANITIZER_BUILD 1
-#endif
-#endif
-#if defined(__SANITIZE_THREAD__) || defined(__SANITIZE_ADDRESS__)
-#define WAM_SANITIZER_BUILD 1
-#endif
-
-namespace {
-std::atomic<long> allocations{0};
-}
-
-#ifndef WAM_SANITIZER_BUILD  // sanitizers bring their own allocator
-namespace {
-void* counted_alloc(std::size_t size) {
-  ++allocations;
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-// Out of line: GCC would otherwise pair the inlined `new` with free() (-Wmismatched-new-delete).
-[[gnu::noinline]] void counted_free(void* p) noexcept { std::free(p); }
-}  // namespace
-void* operator new(std::size_t size) { return counted_alloc(size); }
-void* operator new[](std::size_t size) { return counted_alloc(size); }
-void operator delete(void* p) noexcept { counted_free(p); }
-void operator delete[](void* p) noexcept { counted_free(p); }
-void operator delete(void* p, std::size_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::size_t) noexcept { counted_free(p); }
-#endif
+#include "tests/allocation_counter.h"
 
 namespace wam {
 namespace {
@@ -133,13 +103,13 @@ TEST_F(SessionTest, RunAllocatesNothingAfterTheFirstCall) {
     session.run(input_views(calls[0].tensors), calls[0].out, o);  // the first call may size what it needs
     std::vector<Inputs> views;
     for (const Call& c : calls) views.push_back(input_views(c.tensors));
-    const long before = allocations.load();
+    const long before = testing::allocation_count();
     for (size_t i = 1; i < calls.size(); ++i) session.run(views[i], calls[i].out, o);
-    EXPECT_EQ(allocations.load() - before, 0) << policy;
+    EXPECT_EQ(testing::allocation_count() - before, 0) << policy;
     o.deadline_ms = 1e6;  // the deadline's bookkeeping too
-    const long with_deadline = allocations.load();
+    const long with_deadline = testing::allocation_count();
     session.run(views[1], calls[1].out, o);
-    EXPECT_EQ(allocations.load() - with_deadline, 0) << policy << " with a deadline";
+    EXPECT_EQ(testing::allocation_count() - with_deadline, 0) << policy << " with a deadline";
   }
 }
 
