@@ -53,3 +53,6 @@ option(WAM_BUILD_BENCH "Build the kernel benchmarks in bench/ (needs Google Benc
 if(WAM_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
+
+# cmake --install: headers, libraries, the wam tool and the find_package(wam) package.
+include(cmake/install.cmake)

@@ -89,3 +89,8 @@ wam_test(gate_allocation_test
 wam_test(session_test
   SOURCES runtime/session_test.cpp
   LIBS wam_runtime)
+
+# The C ABI (include/wam/wam.h, runtime/c_api.cpp), called from C++ the way a C caller would.
+wam_test(c_api_test
+  SOURCES runtime/c_api_test.cpp
+  LIBS wam_runtime)
