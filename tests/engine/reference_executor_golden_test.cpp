@@ -190,6 +190,34 @@ TEST_P(GoldenTest, AdaptivePolicyMatchesPyTorch) {
   }
 }
 
+// Whole gate calls (appendix D) on the cases make_goldens.py picked for different ranges of N: the probe's
+// metrics with the frames, N, and the complete N-step rerun. N must be the golden N exactly.
+TEST_P(GoldenTest, GatePolicyMatchesPyTorch) {
+  const nlohmann::json cases = nlohmann::json::parse(golden_->metadata().at("gate_cases"));
+  ASSERT_GE(cases.size(), 2u) << cases.dump();  // at least two ranges of N
+  const std::filesystem::path bundle = dir_ / "m.wamb";
+  convert_export(dir_ / "export", bundle, {});
+  EngineSession engine(EngineModel::load(bundle, EngineOptions{std::nullopt, 2}));
+  ReferenceRunner reference(*model_);
+  RunOptions gate;
+  gate.policy.kind = Policy::Kind::gate;
+  for (size_t i = 0; i < cases.size(); ++i) {
+    const auto& c = cases[i];
+    const std::string id = "gate." + std::to_string(i);
+    TensorMap given, generated;
+    for (const char* key : {"noise", "text", "text_mask", "state", "obs_latent", "frames"}) given[key] = g(id + ".input." + key);
+    const CallInputs in = complete_inputs(model_->config, given, 0, generated);
+    const int n = c.at("budget").get<int>();
+    for (int executor = 0; executor < 2; ++executor) {
+      const CallOutputs r = executor == 0 ? testing::run_call(reference, in, gate) : testing::run_call(engine, in, gate);
+      const std::string where = id + (executor == 0 ? " reference" : " engine");
+      EXPECT_EQ(r.view.budget, n) << where << " " << c.dump();
+      EXPECT_EQ(r.view.evaluations, n == 1 ? 1 : 1 + n) << where;
+      EXPECT_TRUE(all_close(r.action_normalized, g(id + ".action_normalized"), kAtol, kRtol)) << where;
+    }
+  }
+}
+
 INSTANTIATE_TEST_SUITE_P(Presets, GoldenTest, ::testing::Values("tiny", "small"));
 
 }  // namespace

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import gate_reference  # noqa: E402
 import safetensors_io  # noqa: E402
 from fastwam_reference import (FastWAMReference, apply_rope, encoder_by_hand,  # noqa: E402
                                rope_angles_1d)
@@ -38,6 +39,56 @@ def select_budget(risk, benefit, budgets, thresholds):
             return k, False, margin
     sums = s.sum(axis=1)
     return budgets[int(np.argmax(sums))], True, margin
+
+
+GATE_SEEDS = range(2000, 2048)  # input seeds searched for the gate policy's cases
+GATE_MARGIN = 1e-4              # relative distance of every raw metric from the ECDF samples it is ranked among
+
+
+def gate_cases(ref, export_dir):
+    """Whole calls of the gate policy (appendix D): the probe x0_hat, the metrics of its denormalized action
+    and of three frames (gate_reference.py), N, then N = 1: the probe, else a complete N-step run from x_1.
+    One case per range of N (1, 2..5, 6..K) where the seeds reach it, each keeping GATE_MARGIN."""
+    with open(os.path.join(export_dir, "stats.json")) as f:
+        gate = json.load(f)["gate"]
+    arms = gate.get("arms", gate_reference.ROBOTWIN_ARMS)
+
+    def margin(x, samples):
+        return float(np.min(np.abs(np.asarray(samples, dtype=np.float64) - x))) / max(abs(x), 1e-12)
+
+    found = {}
+    for seed in GATE_SEEDS:
+        if len(found) == 3:
+            break
+        inp, _, _ = make_inputs(ref, seed)
+        rng = np.random.default_rng(seed)
+        steps = [(2.0, 2.0), (1.0, 30.0), (20.0, 2.0), (5.0, 8.0)][seed % 4]  # regular and irregular scenes
+        frames = gate_reference.make_frames(rng, 37, 53, *steps)
+        mask_u8 = (inp["text_mask"] != 0).astype(np.uint8)
+        state_n = ref.normalize_state(inp["state"])
+        pro = ref.prologue(inp["text"], np.concatenate([mask_u8, np.ones(1, np.uint8)]), state_n, inp["obs_latent"])
+        x1 = torch.as_tensor(inp["noise"], dtype=torch.float64)
+        u_pre, _ = ref.u(inp["noise"], 1.0, 0.0, pro)
+        x0_hat = x1 - u_pre
+        probe = ref.denormalize_action(x0_hat).detach().numpy()
+        c_raw = gate_reference.coordination_raw(probe, arms)
+        v_raw = gate_reference.visual_raw(frames)
+        d = gate_reference.decide(c_raw, v_raw, gate)
+        n = d["budget"]
+        key = "one" if n == 1 else "few" if n <= 5 else "many"
+        if key in found or min(margin(c_raw, gate["coordination"]), margin(v_raw, gate["visual"]),
+                               margin(d["combined"], gate["combined"])) < GATE_MARGIN:
+            continue
+        x = x0_hat
+        if n > 1:  # the complete N-step schedule from the same noise
+            s = ref.sigmas(n)
+            x = x1
+            for i in range(n):
+                vel, _ = ref.u(x, float(s[i]), float(s[i + 1]), pro)
+                x = x - (s[i] - s[i + 1]) * vel.to(x.dtype)
+        found[key] = {"seed": seed, "budget": n, "inputs": inp, "frames": frames, "action_normalized": x,
+                      "coordination_raw": c_raw, "visual_raw": v_raw}
+    return found
 
 
 def adaptive_cases(ref):
@@ -172,6 +223,15 @@ def main(argv=None):
                            torch.as_tensor(text_mask_u8))
     checks = self_checks(ref, seq)
 
+    gates = gate_cases(ref, args.export_dir)
+    gate_meta = []
+    for i, (key, case) in enumerate(sorted(gates.items())):
+        for name in ("noise", "text", "text_mask", "state", "obs_latent"):
+            out.append((f"gate.{i}.input.{name}", case["inputs"][name]))
+        out += [(f"gate.{i}.input.frames", case["frames"]), (f"gate.{i}.action_normalized", case["action_normalized"])]
+        gate_meta.append({"range": key, "seed": case["seed"], "budget": case["budget"],
+                          "coordination_raw": case["coordination_raw"], "visual_raw": case["visual_raw"]})
+
     cases = adaptive_cases(ref)
     case_meta = []
     for i, (branch, case) in enumerate(sorted(cases.items())):
@@ -201,10 +261,12 @@ def main(argv=None):
         "schedule_shift": json.dumps(ref.shift),
         "adapted_modules": json.dumps(len(ref.adapted)),
         "adaptive_cases": json.dumps(case_meta),
+        "gate_cases": json.dumps(gate_meta),
         "notes": ("float64 reference stored as float32; rollout.K.preview = x0_hat = noise - preview.velocity; "
                   "preview.* = u(noise, 1, 0); teacher.* use the teacher prologue (no adapters); "
                   "scheduler.* use preview.hidden/velocity, input.state_normalized, input.text, input.text_mask; "
-                  "adaptive.I.* are whole adaptive calls on their own inputs, described by adaptive_cases"),
+                  "adaptive.I.* are whole adaptive calls on their own inputs, described by adaptive_cases; "
+                  "gate.I.* whole gate calls (frames included), described by gate_cases"),
     }
     # `wam synth` records what it made, so the C++ tests can synthesize the very same export.
     synth = cfg.get("synth", {})
@@ -220,6 +282,8 @@ def main(argv=None):
     v_s, _ = ref.u(t_x[0], *TEACHER_CASES[0], pro)
     d_st = float((v_s - teacher_vel[0]).abs().max())
     d_k = float((rollouts[ROLLOUT_BUDGETS[-1]] - rollouts[1]).abs().max())
+    for c in gate_meta:
+        print(f"  gate {c['range']}: seed {c['seed']}, N = {c['budget']}")
     for c in case_meta:
         print(f"  adaptive {c['branch']}: seed {c['seed']}, K* = {c['budget']}, fallback {c['fallback']}")
     missing = sorted(set(["one", "intermediate", "fallback", "forced_fallback"]) - set(cases))
