@@ -139,8 +139,11 @@ void check_call(const ModelConfig& c, const Inputs& in, const Outputs& out, cons
     if (in.frame_height < 1 || in.frame_width < 1) fail("frames: frame_height and frame_width must be positive, got ", in.frame_height, " x ", in.frame_width);
     check_size("frames", in.frames.size(), 3 * in.frame_height * in.frame_width * 3, "bytes [3, frame_height, frame_width, 3]");
   }
-  if (options.policy.kind == Policy::Kind::gate && in.frames.empty())
-    fail("frames: the gate policy needs the last three camera frames [3, H, W, 3] U8");
+  if (options.policy.kind == Policy::Kind::gate) {
+    if (in.frames.empty()) fail("frames: the gate policy needs the last three camera frames [3, H, W, 3] U8");
+    if (in.frame_height < 4 || in.frame_width < 4)  // the visual metric's 4 x 4 patch grid
+      fail("frames: the gate policy needs frames of at least 4 x 4 pixels, got ", in.frame_height, " x ", in.frame_width);
+  }
   if (out.action.empty()) fail("action: the output buffer is required");
   check_size("action", out.action.size(), chunk, "floats [horizon, action_dim]");
   if (!out.action_normalized.empty()) check_size("action_normalized", out.action_normalized.size(), chunk, "floats [horizon, action_dim]");

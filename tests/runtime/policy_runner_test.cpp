@@ -411,6 +411,11 @@ TEST(CallChecks, RejectWrongSizesAndNonFiniteInputsNamingTheTensorAndIndex) {
     RunOptions o;
     o.policy.kind = Policy::Kind::gate;
     EXPECT_TRUE(throws_with([&] { run(model, o, call); }, {"frames", "gate"}));
+    const std::vector<uint8_t> small(3 * 3 * 8 * 3, 0);
+    Inputs in = call.in();
+    in.frames = small, in.frame_height = 3, in.frame_width = 8;
+    Outputs out = call.out();
+    EXPECT_TRUE(throws_with([&] { PolicyRunner(model).run(in, out, o); }, {"frames", "at least 4 x 4", "3 x 8"}));
   }
 }
 
