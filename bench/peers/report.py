@@ -116,7 +116,7 @@ def main(argv=None):
         if ours_steps and m.get("step_weight_bytes"):
             step = sorted(ours_steps)[len(ours_steps) // 2]
             gb = m["step_weight_bytes"] / 1e9
-            bounds = [f"{step / (gb / float(bw) * 1e3):.2f}x the bound at {bw} GB/s ({gb / float(bw) * 1e3:.1f} ms)"
+            bounds = [f"{step / (gb / float(bw) * 1e3):.2f}x the bound at {bw} GB/s ({gb / float(bw) * 1e3:.3g} ms)"
                       for bw in args.bandwidth_gbs.split(",")]
             line += f"; ours per step {step:.2f} ms for {gb:.3f} GB of step weights = " + ", ".join(bounds)
         print(line)

@@ -30,7 +30,8 @@ scale): bf16 rounding errors are relative to the activations' size, not to each 
 --threads auto tries torch.set_num_threads(1 .. --max-threads) on a few steps and keeps the fastest; the JSON says
 which.
 Per-step latency is every u evaluation of the timed calls, per-call latency the whole call (normalization,
-prologue, scheduler, steps, denormalization); both p50 (with p90 and max) in milliseconds.
+prologue, scheduler, steps, denormalization); both p50 (with p90 and max) in milliseconds. The policies take
+turns on each input (interleaved), so load from other tenants falls on every row alike.
 """
 
 import argparse
@@ -128,19 +129,23 @@ class Peer:
             ref.denormalize_action(action_n)  # part of the call, as infer_action returns robot units
         return action_n.float().numpy(), k
 
-    def time_calls(self, inputs, policy, warmup):
-        step_ms, call_ms, budgets = [], [], []
+    def time_calls(self, inputs, policies, warmup):
+        """Per policy: (step ms, call ms, budgets used) over inputs[warmup:]. The policies take turns on each input,
+        so that a burst of load from other tenants falls on every row alike."""
+        out = {p: ([], [], []) for p in policies}
         for i, inp in enumerate(inputs):
-            self.ref.step_ms.clear()
-            start = time.perf_counter()
-            _, k = self.call(inp, policy)
-            total = (time.perf_counter() - start) * 1e3
-            if i < warmup:
-                continue
-            call_ms.append(total)
-            step_ms += self.ref.step_ms
-            budgets.append(k)
-        return step_ms, call_ms, budgets
+            for policy in policies:
+                self.ref.step_ms.clear()
+                start = time.perf_counter()
+                _, k = self.call(inp, policy)
+                total = (time.perf_counter() - start) * 1e3
+                if i < warmup:
+                    continue
+                step_ms, call_ms, budgets = out[policy]
+                call_ms.append(total)
+                step_ms += self.ref.step_ms
+                budgets.append(k)
+        return out
 
     def probe_threads(self, inp, candidates):
         """Median step time of a K = 4 call per torch.set_num_threads value (after one warm-up call)."""
@@ -230,8 +235,9 @@ def main(argv=None):
 
     rows = []
     policies = list(budgets) + (["adaptive"] if args.adaptive else [])
+    timed = peer.time_calls(inputs, policies, args.warmup)
     for policy in policies:
-        step_ms, call_ms, used = peer.time_calls(inputs, policy, args.warmup)
+        step_ms, call_ms, used = timed[policy]
         row = {"policy": policy if policy == "adaptive" else f"fixed:{policy}", "step_ms": percentiles(step_ms),
                "call_ms": percentiles(call_ms), "calls": len(call_ms), "steps": len(step_ms)}
         if policy == "adaptive":
