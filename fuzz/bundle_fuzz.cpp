@@ -1,5 +1,6 @@
 // libFuzzer target: the .wamb bundle loader, as `wam run MODEL.wamb` loads it (runtime/engine_runner.h
-// EngineModel::load: Bundle::open, then one plan per graph bound to the portable kernels).
+// EngineModel::load: Bundle::open, then one plan per graph bound to the portable kernels), and, for a bundle
+// that loads, one adaptive policy call on generated inputs, as `wam run` makes next.
 //
 // The manifest carries a checksum, so almost every mutation of it would stop at the checksum check. When the
 // fuzzed bytes hold a readable safetensors header with a wam.manifest, the harness writes the manifest's
@@ -56,6 +57,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   return fuzz::run_one([&] {
     const auto path = fuzz::write_scratch("model.wamb", bytes);
     const auto model = EngineModel::load(path, EngineOptions{kernels::Isa::portable, 1});
-    (void)model;
+    TensorMap generated;
+    const CallInputs in = complete_inputs(model->config(), {}, 0, generated);
+    CallOutputs out(model->config());
+    EngineSession(model).run(input_views(in), out.view, RunOptions{});
   });
 }

@@ -4,9 +4,8 @@
 // then shrunk so each one is a few KB: the tiny config with every dimension cut to its minimum (one layer,
 // one head of 6, width 8, two budgets), its weights re-made for those shapes under the same names, and the
 // tiny export's adapter_config.json (its target_modules regex, modules_to_save), stats.json (truncated) and
-// file layout. libFuzzer mutates bytes, so a seed far from a valid file would waste the run: every seed here
-// loads without error, which the replay test (fuzz/replay.cmake) checks stays true as formats evolve... by
-// running them, and `make_seeds` itself by loading each one before writing it.
+// file layout. libFuzzer mutates bytes, so a seed far from a valid file would waste the run: make_seeds loads
+// every export and bundle seed before writing it, and fails if one does not load.
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -243,6 +242,11 @@ void make_seeds(const fs::path& corpus) {
   Tensors with_mask = inputs;
   with_mask.emplace_back("text_mask", mask);
   save(corpus, "run_inputs", "inputs-u8-mask", safetensors_bytes(work.dir, with_mask));
+  Tensors with_frames = inputs;
+  Tensor frames = Tensor::zeros(DType::U8, {3, 6, 8, 3});
+  for (int64_t i = 0; i < frames.numel(); ++i) frames.mutable_data_as<uint8_t>()[i] = uint8_t(37 * i);
+  with_frames.emplace_back("frames", frames);
+  save(corpus, "run_inputs", "inputs-frames", safetensors_bytes(work.dir, with_frames));
   Tensors run_output = inputs;
   const Shape chunk = {config.action.horizon, config.action.action_dim};
   for (const char* name : {"action", "action_normalized", "preview"}) run_output.emplace_back(name, make_tensor(name, chunk, DType::F32));

@@ -130,8 +130,9 @@ ModelConfig parse(const json& root) {
   const json& patch = video.get("patch_size");
   if (!patch.is_array() || patch.size() != 3) fail("video.patch_size: expected 3 positive integers, got ", Fields::shown(patch));
   for (size_t i = 0; i < 3; ++i) {
-    if (!patch[i].is_number_integer() || patch[i].get<int64_t>() <= 0 || patch[i].get<int64_t>() > kMaxTokens)
-      fail("video.patch_size: expected 3 positive integers of at most ", kMaxTokens, ", got ", Fields::shown(patch));
+    if (!patch[i].is_number_integer() || patch[i].get<int64_t>() <= 0)
+      fail("video.patch_size: expected 3 positive integers, got ", Fields::shown(patch));
+    if (patch[i].get<int64_t>() > kMaxTokens) fail("video.patch_size: expected at most ", kMaxTokens, ", got ", Fields::shown(patch));
     c.video.patch_size[i] = patch[i].get<int64_t>();
   }
   if (c.video.patch_size[0] != 1) fail("video.patch_size: the first-frame prefix needs a temporal patch of 1, got ", c.video.patch_size[0]);

@@ -19,7 +19,7 @@ fs::path confined_path(const fs::path& dir, const fs::path& name) {
   const fs::path path = dir / name;
   const std::string where = path.string();
   if (name.empty()) fail(dir.string(), ": an empty file name");
-  if (name.native().find('\0') != std::string::npos) fail(where, ": the name holds a NUL byte");
+  if (name.native().find('\0') != std::string::npos) fail(dir.string(), ": a file name holds a NUL byte");
   if (name.is_absolute()) fail(where, ": an absolute path; files of an export are named relative to its directory");
   for (const fs::path& part : name)
     if (part == "..") fail(where, ": '..' leads out of the export directory ", dir.string());

@@ -318,10 +318,18 @@ void write_safetensors_streamed(const std::filesystem::path& path, const std::ve
   unsigned char length[8];
   for (int i = 0; i < 8; ++i) length[i] = static_cast<unsigned char>(uint64_t(header.size()) >> (8 * i));
 
+  // The bytes go to an unnamed file in the destination's directory (O_TMPFILE) that gets a name only once
+  // complete and flushed, then is renamed over the destination: a process killed mid-write (SIGINT, SIGKILL,
+  // a crash) leaves nothing behind, and a reader never sees a partial file. Where the filesystem has no
+  // O_TMPFILE, a named temporary beside the destination, removed on any error (not on SIGKILL).
   const std::filesystem::path temp = where + ".tmp-" + std::to_string(::getpid());
   const std::string temp_where = temp.string();
-  FdGuard fd{::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644)};
+  const std::filesystem::path dir = path.parent_path().empty() ? std::filesystem::path(".") : path.parent_path();
+  FdGuard fd{::open(dir.c_str(), O_TMPFILE | O_WRONLY | O_CLOEXEC, 0644)};
+  const bool unnamed = fd.fd >= 0;
+  if (!unnamed) fd.fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (fd.fd < 0) fail(where, ": cannot create ", temp_where, ": ", errno_text(errno));
+  bool named = !unnamed;  // `temp` exists and must go on failure
   try {
     write_all(fd.fd, length, sizeof length, temp_where);
     write_all(fd.fd, header.data(), header.size(), temp_where);
@@ -334,6 +342,13 @@ void write_safetensors_streamed(const std::filesystem::path& path, const std::ve
     }
     // Flushed before the rename so a crash cannot leave a complete-looking name over incomplete bytes.
     if (::fsync(fd.fd) != 0) fail(temp_where, ": fsync failed: ", errno_text(errno));
+    if (unnamed) {
+      ::unlink(temp.c_str());  // left by a process of the same pid that was killed in the instant below
+      const std::string self = "/proc/self/fd/" + std::to_string(fd.fd);
+      if (::linkat(AT_FDCWD, self.c_str(), AT_FDCWD, temp.c_str(), AT_SYMLINK_FOLLOW) != 0)
+        fail(where, ": cannot name the written file ", temp_where, ": ", errno_text(errno));
+      named = true;
+    }
     const int closing = fd.fd;
     fd.fd = -1;
     if (::close(closing) != 0) fail(temp_where, ": close failed: ", errno_text(errno));
@@ -345,7 +360,7 @@ void write_safetensors_streamed(const std::filesystem::path& path, const std::ve
       ::close(fd.fd);
       fd.fd = -1;
     }
-    ::unlink(temp.c_str());
+    if (named) ::unlink(temp.c_str());
     throw;
   }
 }

@@ -58,8 +58,10 @@ class SafetensorsFile {
 };
 
 // Writes `tensors` (in the given order, which is also the offset order) and `metadata` to `path`.
-// The file is written to `<path>.tmp-<pid>` beside it and renamed at the end, so a failure never leaves a
-// partial file at `path`. Throws wam::Error naming the path.
+// The file is written unnamed (O_TMPFILE) in `path`'s directory, named `<path>.tmp-<pid>` once complete and
+// renamed over `path`, so neither a failure nor a killed process leaves a partial file (or any file) behind.
+// Without O_TMPFILE the temporary is named from the start and removed on failure. Throws wam::Error naming
+// the path.
 void write_safetensors(const std::filesystem::path& path,
                        const std::vector<std::pair<std::string, Tensor>>& tensors,
                        const std::map<std::string, std::string>& metadata = {});

@@ -1,12 +1,14 @@
 #include "runtime/bundle.h"
 
 #include <chrono>
+#include <cmath>
 #include <cstring>
 #include <set>
 
 #include "base/error.h"
 #include "base/random.h"
 #include "engine/plan.h"
+#include "graph/builders/fastwam.h"
 #include "engine/reference_executor.h"
 #include "graph/serialize.h"
 #include "importer/config.h"
@@ -45,6 +47,70 @@ json stats_json(const NormStats& s) {
     out["gate"] = {{"coordination", s.gate->coordination}, {"visual", s.gate->visual}, {"combined", s.gate->combined},
                    {"arms", s.gate->arms}, {"max_budget", s.gate->max_budget}, {"gamma", s.gate->gamma}};
   return out;
+}
+
+// The manifest's checksum detects damage, not a hostile writer (anyone can recompute it), so the loader
+// trusts no number in it. Before a graph is rebuilt, every number that becomes a size (a dimension, a shape's
+// element count, an attribute) is bounded by kMaxCount, which keeps the IR's shape arithmetic (products of
+// two such numbers) inside int64. The real models are far below it (the largest tensor of `full`: 44M).
+constexpr double kMaxCount = 2147483648.0;  // 2^31
+
+void check_graph_numbers(const json& g, const std::string& label) {
+  const json& values = g.at("values");
+  const json& nodes = g.at("nodes");
+  if (!values.is_array() || !nodes.is_array()) fail("graph '", label, "': values and nodes must be arrays");
+  auto count_of = [&](const json& list, bool allow_negative, const std::string& what) {
+    if (!list.is_array()) fail("graph '", label, "': ", what, " must be an array of integers, got ", list.type_name());
+    double count = 1;
+    for (const json& d : list) {
+      const bool ok = d.is_number_integer() && !(d.is_number_unsigned() && d.get<uint64_t>() > uint64_t(kMaxCount)) &&
+                      (allow_negative || d.get<int64_t>() >= 0) && std::fabs(double(d.get<int64_t>())) <= kMaxCount;
+      if (!ok) fail("graph '", label, "': ", what, " holds ", d.dump(), " (expected integers of magnitude at most 2^31)");
+      count *= std::fabs(double(d.get<int64_t>()));
+    }
+    if (count > kMaxCount) fail("graph '", label, "': ", what, " spans more than 2^31 elements");
+  };
+  for (size_t i = 0; i < values.size(); ++i)
+    if (!values[i].is_null()) count_of(values[i].at("shape"), false, cat("the shape of value ", i));
+  for (size_t i = 0; i < nodes.size(); ++i) {
+    for (const auto& [key, x] : nodes[i].at("scalars").items())
+      if (!x.is_number() || !(std::fabs(x.get<double>()) <= kMaxCount))
+        fail("graph '", label, "': node ", i, " attribute '", key, "' is ", x.dump(), " (expected a number of magnitude at most 2^31)");
+    for (const auto& [key, list] : nodes[i].at("lists").items()) count_of(list, true, cat("node ", i, " attribute '", key, "'"));
+  }
+}
+
+// A session copies its inputs into a graph's input slots and reads its outputs by name, with buffers sized by
+// the config: every input of `compiled` must be an input of `built` (the builder's graph for this config) or,
+// for a step, an output of `prologue`, with the same dtype and shape; every output of `built` named in
+// `outputs` must be an output of `compiled` with its dtype and shape.
+void check_interface(const Graph& compiled, const Graph& built, const Graph* prologue, const std::vector<std::string>& outputs) {
+  const std::string what = cat("graph '", compiled.name(), "'");
+  for (const auto& [name, id] : compiled.outputs())
+    if (id < 0 || size_t(id) >= compiled.values().size()) fail(what, ": output '", name, "' names value ", id, ", which does not exist");
+  auto output_of = [](const Graph& g, const std::string& name) -> const Value* {
+    for (const auto& [n, id] : g.outputs())
+      if (n == name) return &g.value(id);
+    return nullptr;
+  };
+  for (ValueId id : compiled.inputs()) {
+    const Value& v = compiled.value(id);
+    const ValueId b = built.find(v.name);
+    const Value* want = b >= 0 && built.value(b).role == Role::Input ? &built.value(b) : prologue ? output_of(*prologue, v.name) : nullptr;
+    if (!want) fail(what, ": input '", v.name, "' is not an input of this config's graph", prologue ? " nor a prologue output" : "");
+    if (want->dtype != v.dtype || want->shape != v.shape)
+      fail(what, ": input '", v.name, "' is ", dtype_name(v.dtype), shape_str(v.shape), ", this config needs ", dtype_name(want->dtype),
+           shape_str(want->shape));
+  }
+  for (const std::string& name : outputs) {
+    const Value* want = output_of(built, name);
+    const Value* have = output_of(compiled, name);
+    if (!want) fail(what, ": this config's graph has no output '", name, "'");
+    if (!have) fail(what, ": no output '", name, "'");
+    if (want->dtype != have->dtype || want->shape != have->shape)
+      fail(what, ": output '", name, "' is ", dtype_name(have->dtype), shape_str(have->shape), ", this config needs ",
+           dtype_name(want->dtype), shape_str(want->shape));
+  }
 }
 
 }  // namespace
@@ -210,11 +276,15 @@ Bundle Bundle::open(const fs::path& path) {
       // Every weight the index names must be in the file with the recorded shape (packed: the packed size).
       std::map<std::string, Shape> shapes;  // every weight's shape in the graphs' terms
       for (const auto& [name, w] : m.at("weights").items()) {
-        shapes[name] = w.at("shape").get<Shape>();
+        const Shape shape = w.at("shape").get<Shape>();
+        checked_numel(shape, cat("weight '", name, "' in the manifest"));
+        shapes[name] = shape;
         if (!b.file_->contains(name)) fail("weight '", name, "' is in the manifest but not in the file");
         const Tensor t = b.file_->tensor(name);
-        const Shape shape = w.at("shape").get<Shape>();
         if (w.at("kind") == "packed") {
+          // A GEMM weight [N, K...]: N and K > 0 (N = 0 divided by zero here once; found by fuzz/bundle_fuzz.cpp).
+          if (shape.empty() || shape[0] <= 0 || numel(shape) == 0)
+            fail("packed weight '", name, "': shape ", shape_str(shape), " in the manifest is not a GEMM weight [N, K] with N, K > 0");
           const int64_t n = shape.at(0), k = numel(shape) / n;
           const size_t expected = b.gemm_dtype_ == DType::BF16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k);
           if (t.dtype() != b.gemm_dtype_ || t.shape() != Shape{int64_t(expected)})
@@ -230,6 +300,9 @@ Bundle Bundle::open(const fs::path& path) {
         return b.file_->tensor(name);
       };
       const json& graphs = m.at("graphs");
+      for (const char* g : {"prologue", "scheduler", "step"}) check_graph_numbers(graphs.at(g), g);
+      if (graphs.contains("teacher"))
+        for (const char* g : {"prologue", "step"}) check_graph_numbers(graphs.at("teacher").at(g), cat("teacher ", g));
       b.prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("prologue"), constant));
       b.scheduler_ = std::make_unique<Graph>(graph_from_json(graphs.at("scheduler"), constant));
       const json& index = graphs.at("step_constants");
@@ -251,6 +324,16 @@ Bundle Bundle::open(const fs::path& path) {
       if (graphs.contains("teacher")) {
         b.teacher_prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("teacher").at("prologue"), constant));
         b.teacher_step_ = std::make_unique<Graph>(graph_from_json(graphs.at("teacher").at("step"), constant));
+      }
+      // What sessions copy in and out, checked against the graphs this config builds.
+      const ModelGraphs student = build_fastwam(b.config_, FastWamOptions{{}, true});
+      check_interface(*b.prologue_, student.prologue, nullptr, {});
+      check_interface(*b.scheduler_, student.scheduler, nullptr, {"risk", "benefit"});
+      for (const Graph& step : b.steps_) check_interface(step, student.step, b.prologue_.get(), {"velocity", "hidden"});
+      if (b.teacher_step_) {
+        const ModelGraphs teacher = build_fastwam(b.config_, FastWamOptions{{}, false});
+        check_interface(*b.teacher_prologue_, teacher.prologue, nullptr, {});
+        check_interface(*b.teacher_step_, teacher.step, b.teacher_prologue_.get(), {"velocity", "hidden"});
       }
       // Every weight a graph reads is in the index with the graph's shape.
       std::vector<const Graph*> all = {b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};

@@ -94,3 +94,39 @@ wam_test(session_test
 wam_test(c_api_test
   SOURCES runtime/c_api_test.cpp
   LIBS wam_runtime)
+
+# Reliability (docs/reliability.md): `wam convert --check-weights` end to end.
+wam_test(check_weights_test
+  SOURCES tools/check_weights_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+add_dependencies(check_weights_test wam)
+target_compile_definitions(check_weights_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
+# Reliability: files of an export confined to its directory (importer/confined_path.h).
+wam_test(confined_path_test
+  SOURCES importer/confined_path_test.cpp
+  LIBS wam_importer)
+
+# Reliability: `wam convert` killed part way leaves no partial output and the previous bundle intact.
+wam_test(interrupted_convert_test
+  SOURCES tools/interrupted_convert_test.cpp
+  LIBS wam_runtime)
+add_dependencies(interrupted_convert_test wam)
+target_compile_definitions(interrupted_convert_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
+# Reliability: the fuzz targets' corpora and findings replayed through the targets' code (fuzz/replay.cmake),
+# and each finding pinned to its error.
+include(${CMAKE_SOURCE_DIR}/fuzz/replay.cmake)
+wam_test(fuzz_findings_test
+  SOURCES fuzz/fuzz_findings_test.cpp
+  LIBS wam_runtime wam_fuzz_util nlohmann_json::nlohmann_json)
+
+# Reliability: damaged and hostile bundles are refused at load.
+wam_test(bundle_damage_test
+  SOURCES runtime/bundle_damage_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+
+# Reliability: RSS stays flat over a long control loop (scripts/soak with wam-soak; 3000 calls on tiny here,
+# 10000 on tiny and small in docs/reliability.md).
+add_test(NAME soak_rss_flat COMMAND ${CMAKE_SOURCE_DIR}/scripts/soak 3000)
+set_tests_properties(soak_rss_flat PROPERTIES ENVIRONMENT "WAM_SOAK_NO_BUILD=1;WAM_BUILD_DIR=${CMAKE_BINARY_DIR};WAM_SOAK_PRESETS=tiny" TIMEOUT 600)

@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
+#include "importer/weight_check.h"
 #include "runtime/bundle.h"
 #include "tools/commands.h"
 
@@ -44,7 +45,7 @@ Command add_convert_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("convert", "compile an export into one .wamb bundle");
   struct Args {
     std::string export_dir, output, dtype = "f32", budgets;
-    bool keep_lora = false, force = false, json = false;
+    bool keep_lora = false, force = false, json = false, check_weights = false;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("export", a->export_dir, "export directory")->required();
@@ -53,6 +54,7 @@ Command add_convert_command(CLI::App& app) {
   cmd->add_option("--budgets", a->budgets, "candidate budgets to compile, e.g. 1-10 (default: the export's)");
   cmd->add_flag("--keep-lora", a->keep_lora, "keep the low-rank side paths instead of fusing them");
   cmd->add_flag("--force", a->force, "overwrite an existing output");
+  cmd->add_flag("--check-weights", a->check_weights, "scan every weight (base, adapter, scheduler) for NaN / Inf first; fail naming them");
   cmd->add_flag("--json", a->json, "print the compiler's report as JSON");
   return {cmd, [a] {
     ConvertOptions o;
@@ -62,7 +64,14 @@ Command add_convert_command(CLI::App& app) {
     if (!a->budgets.empty()) o.budgets = parse_budgets(a->budgets);
     o.keep_lora = a->keep_lora;
     o.force = a->force;
-    const nlohmann::json report = convert_export(a->export_dir, a->output, o, [](const std::string& line) { std::cerr << line << "\n"; });
+    WeightCheck checked;
+    if (a->check_weights) {
+      // Before compiling: a NaN folded into the bundle would be much harder to trace back to its tensor.
+      checked = check_weights_finite(export_weight_files(load_export(a->export_dir)));
+      std::cerr << "checked " << checked.tensors << " weight tensors (" << checked.values << " values): all finite\n";
+    }
+    nlohmann::json report = convert_export(a->export_dir, a->output, o, [](const std::string& line) { std::cerr << line << "\n"; });
+    if (a->check_weights) report["weights_checked"] = {{"tensors", checked.tensors}, {"values", checked.values}};
     if (a->json) std::cout << report.dump(2) << "\n";
     else std::cout << "wrote " << a->output << "\n";
     return 0;
