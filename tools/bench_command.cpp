@@ -13,6 +13,7 @@
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
 #include "tools/bench_plot.h"
+#include "tools/budget_list.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -25,28 +26,6 @@ json percentiles(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   auto rank = [&](double p) { return v[std::min(v.size() - 1, size_t(std::ceil(p * double(v.size()))) - (p > 0 ? 1 : 0))]; };
   return {{"p50", rank(0.50)}, {"p90", rank(0.90)}, {"p99", rank(0.99)}, {"max", v.back()}};
-}
-
-// "1-10", "1,2,4,10" or a mix ("1-3,10").
-std::vector<int> parse_budgets(const std::string& text) {
-  std::vector<int> out;
-  size_t pos = 0;
-  while (pos <= text.size()) {
-    const size_t comma = std::min(text.find(',', pos), text.size());
-    const std::string item = text.substr(pos, comma - pos);
-    const size_t dash = item.find('-');
-    try {
-      size_t used = 0;
-      const int first = std::stoi(item.substr(0, dash), &used);
-      const int last = dash == std::string::npos ? first : std::stoi(item.substr(dash + 1));
-      if (first < 1 || last < first) throw std::invalid_argument(item);
-      for (int k = first; k <= last; ++k) out.push_back(k);
-    } catch (const std::exception&) {
-      fail("--budgets: '", item, "' is not a budget K >= 1 or a range K1-K2");
-    }
-    pos = comma + 1;
-  }
-  return out;
 }
 
 // What one row measures over its timed calls.
@@ -87,7 +66,7 @@ Command add_bench_command(CLI::App& app) {
     const auto model = EngineModel::load(a->model, EngineOptions{isa, a->threads});
     const ModelConfig& config = model->config();
     std::vector<Policy> rows;
-    for (int k : parse_budgets(a->budgets)) rows.push_back({Policy::Kind::fixed, k});
+    for (int k : parse_budget_list(a->budgets)) rows.push_back({Policy::Kind::fixed, k});
     const bool has_gate = model->bundle().stats().has_gate();
     if (a->policies.empty()) {
       rows.push_back({Policy::Kind::adaptive, 0});

@@ -5,41 +5,10 @@
 #include "base/error.h"
 #include "importer/weight_check.h"
 #include "runtime/bundle.h"
+#include "tools/budget_list.h"
 #include "tools/commands.h"
 
 namespace wam {
-namespace {
-
-// "1-10", "1,2,4" or "1-4,8" -> the budgets.
-std::vector<int> parse_budgets(const std::string& text) {
-  std::vector<int> out;
-  size_t pos = 0;
-  while (pos <= text.size()) {
-    const size_t comma = std::min(text.find(',', pos), text.size());
-    const std::string part = text.substr(pos, comma - pos);
-    const size_t dash = part.find('-');
-    try {
-      size_t used = 0;
-      const int first = std::stoi(part.substr(0, dash), &used);
-      if (used != (dash == std::string::npos ? part.size() : dash)) throw std::invalid_argument(part);
-      int last = first;
-      if (dash != std::string::npos) {
-        last = std::stoi(part.substr(dash + 1), &used);
-        if (used != part.size() - dash - 1) throw std::invalid_argument(part);
-      }
-      if (first < 1 || last < first) throw std::invalid_argument(part);
-      for (int k = first; k <= last; ++k)
-        if (std::find(out.begin(), out.end(), k) == out.end()) out.push_back(k);
-    } catch (const std::logic_error&) {
-      fail("--budgets: expected a list like 1-10 or 1,2,4, got '", text, "'");
-    }
-    pos = comma + 1;
-  }
-  std::sort(out.begin(), out.end());
-  return out;
-}
-
-}  // namespace
 
 Command add_convert_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("convert", "compile an export into one .wamb bundle");
@@ -61,7 +30,7 @@ Command add_convert_command(CLI::App& app) {
     if (a->dtype == "f32") o.dtype = DType::F32;
     else if (a->dtype == "bf16") o.dtype = DType::BF16;
     else fail("--dtype: expected f32 or bf16, got '", a->dtype, "'");
-    if (!a->budgets.empty()) o.budgets = parse_budgets(a->budgets);
+    if (!a->budgets.empty()) o.budgets = parse_budget_list(a->budgets);
     o.keep_lora = a->keep_lora;
     o.force = a->force;
     WeightCheck checked;
