@@ -1,6 +1,7 @@
 #include "importer/lora.h"
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdint>
 #include <fstream>
@@ -43,6 +44,39 @@ struct ParsedConfig {
   bool all_linear = false;
   std::optional<std::regex> target_regex;
 };
+
+// PEFT matches a target_modules string with Python's re.fullmatch. libstdc++'s default executor backtracks,
+// so "(.*)*z" took exponential time on a module path, and its recursive compiler overflowed the stack on a
+// pattern nested 20,000 deep (found by fuzz/export_fuzz.cpp). Patterns are therefore limited in length and in
+// counted repetition, and run on libstdc++'s polynomial executor (regex_constants::__polynomial: time linear
+// in the path for a given pattern; back-references, which need backtracking, are refused).
+constexpr size_t kMaxPatternLength = 1024;
+constexpr long kMaxRepeat = 64;
+
+std::regex compile_target_regex(const std::string& pattern) {
+  return std::regex(pattern, std::regex::ECMAScript | std::regex_constants::__polynomial);
+}
+
+void check_pattern_size(const std::string& pattern, const std::string& label) {
+  if (pattern.size() > kMaxPatternLength)
+    fail(label, ": target_modules: the regular expression has ", pattern.size(), " characters, more than ", kMaxPatternLength);
+  for (size_t i = 0; i < pattern.size(); ++i) {
+    if (pattern[i] == '\\') {
+      ++i;
+      continue;
+    }
+    if (pattern[i] != '{') continue;
+    // A counted repetition {n}, {n,} or {n,m}: each count at most kMaxRepeat (the automaton grows with it).
+    for (size_t j = i + 1; j < pattern.size() && (std::isdigit(static_cast<unsigned char>(pattern[j])) || pattern[j] == ','); ++j) {
+      if (!std::isdigit(static_cast<unsigned char>(pattern[j]))) continue;
+      size_t end = j;
+      while (end < pattern.size() && std::isdigit(static_cast<unsigned char>(pattern[end]))) ++end;
+      if (end - j > 3 || std::stol(pattern.substr(j, end - j)) > kMaxRepeat)
+        fail(label, ": target_modules: the repetition count ", pattern.substr(j, end - j), " exceeds ", kMaxRepeat);
+      j = end - 1;
+    }
+  }
+}
 
 std::vector<std::string> string_list(const json& v, const std::string& label, const std::string& key) {
   if (!v.is_array()) fail(label, ": ", key, ": expected a list of strings, got ", shown(v));
@@ -115,8 +149,9 @@ ParsedConfig parse_config_impl(const std::string& text, const std::string& label
     c.target_modules_is_regex = true;
     parsed.all_linear = pattern == "all-linear";
     if (!parsed.all_linear) {
+      check_pattern_size(pattern, label);
       try {
-        parsed.target_regex.emplace(pattern, std::regex::ECMAScript);
+        parsed.target_regex.emplace(compile_target_regex(pattern));
       } catch (const std::regex_error& e) {
         fail(label, ": target_modules: invalid regular expression ", shown(targets), ": ", e.what());
       }
@@ -422,7 +457,17 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
 bool adapter_targets_module(const AdapterConfig& config, const std::string& module_path) {
   if (config.target_modules_is_regex) {
     const std::string& pattern = config.target_modules.at(0);
-    return pattern == "all-linear" || std::regex_match(module_path, std::regex(pattern, std::regex::ECMAScript));
+    if (pattern == "all-linear") return true;
+    // Compiled once per pattern, not once per projection (a pattern may compile to 100,000 states).
+    thread_local std::pair<std::string, std::optional<std::regex>> compiled;
+    if (!compiled.second || compiled.first != pattern) {
+      try {
+        compiled = {pattern, compile_target_regex(pattern)};
+      } catch (const std::regex_error& e) {
+        fail("target_modules: invalid regular expression \"", pattern, "\": ", e.what());
+      }
+    }
+    return std::regex_match(module_path, *compiled.second);
   }
   for (const std::string& entry : config.target_modules)
     if (suffix_match(module_path, entry)) return true;

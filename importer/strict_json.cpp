@@ -13,7 +13,7 @@ using nlohmann::json;
 
 std::string in_quotes(std::string_view text) { return cat('"', text, '"'); }
 
-// No file the engine reads nests past a handful of levels (a bundle manifest: 7). The cap keeps the
+// No file the engine reads nests past a handful of levels (a bundle manifest: 8). The cap keeps the
 // recursive parts of nlohmann (dump() in error messages, copies) off a hostile file's depth, which would
 // overflow the stack, and bounds the key paths kept per level below (quadratic in the depth otherwise).
 constexpr int kMaxDepth = 64;

@@ -12,9 +12,11 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstring>
 #include <memory>
 #include <new>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "base/error.h"
@@ -139,7 +141,11 @@ wam::RunOptions to_options(const wam_run_options* options) {
 extern "C" {
 
 const char* wam_status_name(wam_status status) {
-  switch (status) {
+  // A C caller may pass any int; loading an enum outside its enumerators is undefined in C++ (UBSan: "load of
+  // value 99, which is not a valid value for type 'wam_status'"), so the value is read as its integer.
+  std::underlying_type_t<wam_status> code;
+  std::memcpy(&code, &status, sizeof code);
+  switch (code) {
     case WAM_OK: return "ok";
     case WAM_ERROR_INVALID_ARGUMENT: return "invalid argument";
     case WAM_ERROR_IO: return "io";

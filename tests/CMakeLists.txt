@@ -130,3 +130,8 @@ wam_test(bundle_damage_test
 # 10000 on tiny and small in docs/reliability.md).
 add_test(NAME soak_rss_flat COMMAND ${CMAKE_SOURCE_DIR}/scripts/soak 3000)
 set_tests_properties(soak_rss_flat PROPERTIES ENVIRONMENT "WAM_SOAK_NO_BUILD=1;WAM_BUILD_DIR=${CMAKE_BINARY_DIR};WAM_SOAK_PRESETS=tiny" TIMEOUT 600)
+
+# Reliability: duplicate keys and nesting depth in every JSON the importer reads.
+wam_test(strict_json_test
+  SOURCES importer/strict_json_test.cpp
+  LIBS wam_importer)

@@ -12,6 +12,7 @@
 #include "fuzz/fuzz_util.h"
 #include "importer/config.h"
 #include "importer/export.h"
+#include "importer/lora.h"
 #include "importer/safetensors.h"
 #include "tests/test_util.h"
 
@@ -126,6 +127,43 @@ TEST_F(FuzzFindings, JsonNestingIsCappedAt64Levels) {
   const fs::path shallow = file(safetensors_with_header(R"({"x":{"dtype":"F32","shape":)" + std::string(62, '[') + std::string(62, ']') +
                                                         R"(,"data_offsets":[0,0]}})"));
   EXPECT_TRUE(throws_with([&] { SafetensorsFile::open(shallow); }, {"shape[0] must be a non-negative integer"}));
+}
+
+// adapter_config.json's target_modules regex: "(.*)*z" backtracked exponentially over each module path (a
+// timeout), a pattern nested 20,000 deep overflowed the stack in libstdc++'s recursive regex compiler.
+TEST_F(FuzzFindings, TargetModulesRegexesAreBoundedAndMatchedWithoutBacktracking) {
+  // The committed input: the seed export with target_modules "(.*)*z", which matches no module path. It is
+  // now refused at once for what it is, an adapter whose keys the pattern does not cover.
+  const fs::path dir = unpack(read_bytes(kFindings / "export" / "adapter-regex-backtracking"));
+  EXPECT_TRUE(throws_with([&] { load_export(dir); }, {"adapter_model.safetensors", "is not covered by target_modules [\"(.*)*z\"]"}));
+
+  json seed;
+  for (const auto& [name, body] : fuzz::split_files(read_bytes(kCorpus / "export" / "f32")))
+    if (name == "adapter/adapter_config.json") seed = json::parse(body);
+  ASSERT_TRUE(seed.contains("target_modules"));
+  auto error_of = [&](const std::string& pattern) {
+    json j = seed;
+    j["target_modules"] = pattern;
+    try {
+      parse_adapter_config(j.dump(), "adapter_config.json");
+    } catch (const Error& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  const std::string nested = std::string(20000, '(') + std::string(20000, ')');
+  EXPECT_EQ(error_of(nested), "adapter_config.json: target_modules: the regular expression has 40000 characters, more than 1024");
+  EXPECT_EQ(error_of("(a{1000})"), "adapter_config.json: target_modules: the repetition count 1000 exceeds 64");
+  EXPECT_EQ(error_of("a{2,65}"), "adapter_config.json: target_modules: the repetition count 65 exceeds 64");
+  EXPECT_EQ(error_of("a\\{1000}"), "no error");  // an escaped brace is a literal, not a repetition
+  EXPECT_EQ(error_of("(.*)*z"), "no error");
+  EXPECT_NE(error_of("(a)\\1").find("invalid regular expression"), std::string::npos) << "back-references need backtracking";
+  // Exactly PEFT's full-match semantics still, on the polynomial executor.
+  AdapterConfig c;
+  c.target_modules_is_regex = true;
+  c.target_modules = {"(.*)*q"};
+  EXPECT_TRUE(adapter_targets_module(c, "mixtures.action.blocks.0.self_attn.q"));
+  EXPECT_FALSE(adapter_targets_module(c, "mixtures.action.blocks.0.self_attn.k"));
 }
 
 }  // namespace

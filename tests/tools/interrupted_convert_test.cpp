@@ -10,6 +10,8 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <fstream>
+#include <iostream>
 #include <set>
 #include <string>
 #include <thread>
@@ -79,11 +81,12 @@ class InterruptedConvert : public ::testing::Test {
   // A bundle already at the destination (from the tiny export), and its bytes.
   std::string previous_bundle() {
     convert_export(*exports_ / "tiny", bundle(), {});
-    return testing::read_text_file(bundle());
+    previous_ = testing::read_text_file(bundle());
+    return previous_;
   }
 
-  // Converts `small` to bundle() (with --force) and sends `sig` once `ready` says so. Retried when the
-  // convert finished before it could be caught; returns false if it always did.
+  // Converts `small` to bundle() (with --force) and sends `sig` once `ready` says so. Retried, with the
+  // destination as it was, when the convert finished before it could be caught; fails if it always did.
   template <class Ready>
   ::testing::AssertionResult interrupt(int sig, Ready ready) {
     for (int attempt = 0; attempt < 5; ++attempt) {
@@ -105,9 +108,10 @@ class InterruptedConvert : public ::testing::Test {
         std::this_thread::sleep_for(std::chrono::microseconds(200));
       }
       if (!sent) {
-        // Finished first: undo its bundle and try again.
+        std::cerr << "convert finished before it was caught; again\n";
         std::error_code ec;
         fs::remove(bundle(), ec);
+        if (!previous_.empty()) std::ofstream(bundle(), std::ios::binary) << previous_;
         continue;
       }
       if (!WIFSIGNALED(status) || WTERMSIG(status) != sig)
@@ -121,6 +125,7 @@ class InterruptedConvert : public ::testing::Test {
   static bool is_writing(pid_t pid, const fs::path& dir) { return writing_in(pid, dir); }
 
   testing::TempDir tmp;
+  std::string previous_;  // the destination's bytes before the convert, if it had any
   static testing::TempDir* exports_;
 };
 
