@@ -7,7 +7,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
-#include <fstream>
+#include <sstream>
 #include <map>
 #include <new>
 #include <string>
@@ -15,6 +15,7 @@
 #include <utility>
 #include <vector>
 
+#include "base/atomic_file.h"
 #include "base/error.h"
 #include "engine/thread_pool.h"
 
@@ -227,14 +228,17 @@ nlohmann::json Profiler::summary() const {
 }
 
 void Profiler::write_chrome_trace(const std::filesystem::path& path) const {
-  const std::string where = path.string();
   const std::span<const ProfileEvent> all = events();
   const std::vector<int64_t> flops = nested_flops(all);
   const long pid = static_cast<long>(::getpid());
-  const std::filesystem::path temp = where + ".tmp-" + std::to_string(pid);
-  {
-    std::ofstream out(temp, std::ios::binary | std::ios::trunc);
-    if (!out) fail(where, ": cannot create the trace's temporary file ", temp.string(), ": ", std::strerror(errno));
+  write_file_atomically(path, [&](AtomicFileSink& sink) {
+    // Formatted in pieces of about 1 MB: a full trace can be hundreds of MB.
+    std::ostringstream out;
+    auto flush = [&](size_t above) {
+      if (size_t(out.tellp()) <= above) return;
+      sink.write(out.str());
+      out.str("");
+    };
     out << "{\"displayTimeUnit\":\"ms\",\"otherData\":{\"recorded_events\":" << all.size() << ",\"dropped_events\":" << dropped()
         << ",\"capacity\":" << capacity_ << "},\"traceEvents\":[\n";
     out << "{\"name\":\"process_name\",\"ph\":\"M\",\"pid\":" << pid << ",\"tid\":0,\"args\":{\"name\":\"wam\"}}";
@@ -263,23 +267,11 @@ void Profiler::write_chrome_trace(const std::filesystem::path& path) const {
       if (e.detail) out << (e.kind == ProfileKind::step ? ",\"plan\":" : ",\"op\":") << json_string(e.detail);
       if (e.plan) out << ",\"plan\":" << json_string(e.plan);
       out << "}}";
+      flush(1 << 20);
     }
     out << "\n]}\n";
-    out.flush();
-    if (!out) {
-      out.close();
-      std::error_code ec;
-      std::filesystem::remove(temp, ec);
-      fail(where, ": cannot write the trace to ", temp.string());
-    }
-  }
-  std::error_code ec;
-  std::filesystem::rename(temp, path, ec);
-  if (ec) {
-    std::error_code ignored;
-    std::filesystem::remove(temp, ignored);
-    fail(where, ": cannot rename ", temp.string(), " into place: ", ec.message());
-  }
+    flush(0);
+  });
 }
 
 }  // namespace wam

@@ -16,6 +16,7 @@
 #include <string_view>
 #include <tuple>
 
+#include "base/atomic_file.h"
 #include "base/error.h"
 #include "importer/confined_path.h"
 #include "importer/strict_json.h"
@@ -205,19 +206,6 @@ struct FdGuard {
   }
 };
 
-void write_all(int fd, const void* data, size_t size, const std::string& where) {
-  const auto* bytes = static_cast<const char*>(data);
-  while (size > 0) {
-    const ssize_t written = ::write(fd, bytes, size);
-    if (written < 0) {
-      if (errno == EINTR) continue;
-      fail(where, ": write failed: ", errno_text(errno));
-    }
-    bytes += written;
-    size -= size_t(written);
-  }
-}
-
 }  // namespace
 
 SafetensorsFile SafetensorsFile::open(const std::filesystem::path& path) {
@@ -318,51 +306,17 @@ void write_safetensors_streamed(const std::filesystem::path& path, const std::ve
   unsigned char length[8];
   for (int i = 0; i < 8; ++i) length[i] = static_cast<unsigned char>(uint64_t(header.size()) >> (8 * i));
 
-  // The bytes go to an unnamed file in the destination's directory (O_TMPFILE) that gets a name only once
-  // complete and flushed, then is renamed over the destination: a process killed mid-write (SIGINT, SIGKILL,
-  // a crash) leaves nothing behind, and a reader never sees a partial file. Where the filesystem has no
-  // O_TMPFILE, a named temporary beside the destination, removed on any error (not on SIGKILL).
-  const std::filesystem::path temp = where + ".tmp-" + std::to_string(::getpid());
-  const std::string temp_where = temp.string();
-  const std::filesystem::path dir = path.parent_path().empty() ? std::filesystem::path(".") : path.parent_path();
-  FdGuard fd{::open(dir.c_str(), O_TMPFILE | O_WRONLY | O_CLOEXEC, 0644)};
-  const bool unnamed = fd.fd >= 0;
-  if (!unnamed) fd.fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd.fd < 0) fail(where, ": cannot create ", temp_where, ": ", errno_text(errno));
-  bool named = !unnamed;  // `temp` exists and must go on failure
-  try {
-    write_all(fd.fd, length, sizeof length, temp_where);
-    write_all(fd.fd, header.data(), header.size(), temp_where);
+  write_file_atomically(path, [&](AtomicFileSink& sink) {
+    sink.write(length, sizeof length);
+    sink.write(header);
     std::vector<std::byte> bytes;
     for (size_t i = 0; i < specs.size(); ++i) {
       bytes.assign(size_t(sizes[i]), std::byte{0});
       fill(i, bytes);
-      if (bytes.size() != sizes[i]) fail(temp_where, ": tensor ", in_quotes(specs[i].name), " was filled with the wrong size");
-      if (!bytes.empty()) write_all(fd.fd, bytes.data(), bytes.size(), temp_where);
+      if (bytes.size() != sizes[i]) fail(where, ": tensor ", in_quotes(specs[i].name), " was filled with the wrong size");
+      if (!bytes.empty()) sink.write(bytes.data(), bytes.size());
     }
-    // Flushed before the rename so a crash cannot leave a complete-looking name over incomplete bytes.
-    if (::fsync(fd.fd) != 0) fail(temp_where, ": fsync failed: ", errno_text(errno));
-    if (unnamed) {
-      ::unlink(temp.c_str());  // left by a process of the same pid that was killed in the instant below
-      const std::string self = "/proc/self/fd/" + std::to_string(fd.fd);
-      if (::linkat(AT_FDCWD, self.c_str(), AT_FDCWD, temp.c_str(), AT_SYMLINK_FOLLOW) != 0)
-        fail(where, ": cannot name the written file ", temp_where, ": ", errno_text(errno));
-      named = true;
-    }
-    const int closing = fd.fd;
-    fd.fd = -1;
-    if (::close(closing) != 0) fail(temp_where, ": close failed: ", errno_text(errno));
-    std::error_code ec;
-    std::filesystem::rename(temp, path, ec);
-    if (ec) fail(where, ": cannot rename ", temp_where, " into place: ", ec.message());
-  } catch (...) {
-    if (fd.fd >= 0) {
-      ::close(fd.fd);
-      fd.fd = -1;
-    }
-    if (named) ::unlink(temp.c_str());
-    throw;
-  }
+  });
 }
 
 void write_safetensors(const std::filesystem::path& path, const std::vector<std::pair<std::string, Tensor>>& tensors,

@@ -2,11 +2,11 @@
 
 #include <cmath>
 #include <cstring>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <regex>
 #include <set>
 
+#include "base/atomic_file.h"
 #include "base/error.h"
 #include "base/random.h"
 #include "graph/builders/fastwam.h"
@@ -88,11 +88,7 @@ void write_specs(const fs::path& path, const std::vector<Spec>& specs, DType dty
   });
 }
 
-void write_text(const fs::path& path, const std::string& text) {
-  std::ofstream file(path, std::ios::binary);
-  file << text;
-  if (!file) fail(path.string(), ": cannot write");
-}
+void write_text(const fs::path& path, const std::string& text) { write_file_atomically(path, text); }
 
 std::vector<double> random_vector(uint64_t seed, const std::string& name, size_t size, double offset, double spread) {
   const uint64_t key = stream_key(seed, name);

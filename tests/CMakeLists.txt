@@ -11,6 +11,8 @@ function(wam_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endfunction()
 
+wam_test(base_test SOURCES base/atomic_file_test.cpp LIBS wam_base)
+
 wam_test(importer_test
   SOURCES importer/safetensors_test.cpp importer/lora_test.cpp importer/config_test.cpp importer/name_map_test.cpp importer/export_test.cpp
   LIBS wam_importer)
@@ -135,3 +137,6 @@ set_tests_properties(soak_rss_flat PROPERTIES ENVIRONMENT "WAM_SOAK_NO_BUILD=1;W
 wam_test(strict_json_test
   SOURCES importer/strict_json_test.cpp
   LIBS wam_importer)
+
+# Reliability: no check hides behind an assert (gone in Release) and nothing aborts the embedding process.
+add_test(NAME no_assert_in_engine COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_SOURCE_DIR} -P ${CMAKE_SOURCE_DIR}/tests/no_assert.cmake)

@@ -2,13 +2,13 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <iomanip>
 #include <iostream>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <unistd.h>
 
+#include "base/atomic_file.h"
 #include "base/error.h"
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
@@ -151,9 +151,7 @@ Command add_bench_command(CLI::App& app) {
       json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
                 {"warmup", a->warmup}, {"budgets", fixed_rows}, {"policies", policy_rows}};
       if (profiler) j["profile"] = profiler->summary();
-      std::ofstream file(a->json_file);
-      file << j.dump(2) << "\n";
-      if (!file) fail(a->json_file, ": cannot write");
+      write_file_atomically(a->json_file, j.dump(2) + "\n");
     }
     if (profiler) {
       profiler->write_chrome_trace(a->trace);

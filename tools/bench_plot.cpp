@@ -2,9 +2,12 @@
 
 #include <algorithm>
 #include <iomanip>
+#include <string_view>
+#include <vector>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "base/atomic_file.h"
 #include "base/error.h"
 
 namespace wam {
@@ -40,13 +43,16 @@ void write_latency_plot(const std::string& path, const std::vector<PlotPoint>& f
     cv::drawMarker(image, c, colours[i % 3], cv::MARKER_DIAMOND, 16, 3, cv::LINE_AA);
     cv::putText(image, policies[i].label, c + cv::Point(10, -10), font, 0.55, colours[i % 3], 1, cv::LINE_AA);
   }
-  bool written = false;
+  // Encoded in memory, then written whole (base/atomic_file.h), so an existing plot is replaced or kept.
+  std::vector<unsigned char> png;
+  bool encoded = false;
   try {
-    written = cv::imwrite(path, image);
+    encoded = cv::imencode(".png", image, png);
   } catch (const cv::Exception& e) {
-    fail(path, ": cannot write the plot (", e.what(), ")");
+    fail(path, ": cannot encode the plot (", e.what(), ")");
   }
-  if (!written) fail(path, ": cannot write the plot (OpenCV could not encode or open it; the name must end in .png)");
+  if (!encoded) fail(path, ": cannot encode the plot as PNG");
+  write_file_atomically(path, std::string_view(reinterpret_cast<const char*>(png.data()), png.size()));
 }
 
 }  // namespace wam
