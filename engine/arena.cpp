@@ -14,6 +14,8 @@ void Arena::reserve(size_t bytes, size_t scratch_floats) {
     const size_t rounded = (std::max<size_t>(size, 1) + 63) / 64 * 64;
     void* p = std::aligned_alloc(64, rounded);
     if (!p) throw std::bad_alloc();
+    // Touched now, at reservation (a session's creation), so that its first run does not page-fault the arena.
+    std::memset(p, 0, rounded);
     return p;
   };
   if (bytes > bytes_ || !data_) {

@@ -15,7 +15,8 @@ class Arena {
  public:
   Arena() = default;
   Arena(size_t bytes, size_t scratch_floats) { reserve(bytes, scratch_floats); }
-  // Grows to at least `bytes` and `scratch_floats` (an allocation only when it grows).
+  // Grows to at least `bytes` and `scratch_floats` (an allocation only when it grows). New memory is touched
+  // (zeroed) here, so a run never page-faults the arena.
   void reserve(size_t bytes, size_t scratch_floats);
   std::byte* data() { return data_.get(); }
   float* scratch() { return scratch_.get(); }

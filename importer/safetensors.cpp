@@ -208,6 +208,19 @@ struct FdGuard {
 
 }  // namespace
 
+void SafetensorsFile::prefault() const {
+  auto* begin = static_cast<char*>(const_cast<void*>(mapping_.get()));
+  // MADV_POPULATE_READ (Linux 5.14) faults the range in one call and reports a read error as EIO/EFAULT
+  // rather than a SIGBUS; older kernels (EINVAL) get one read per page.
+  if (::madvise(begin, size_t(file_size_), MADV_POPULATE_READ) == 0) return;
+  if (errno != EINVAL) fail(path_.string(), ": cannot read the file into memory: ", errno_text(errno));
+  const long page = ::sysconf(_SC_PAGESIZE);
+  volatile const char* bytes = begin;
+  char sum = 0;
+  for (uint64_t offset = 0; offset < file_size_; offset += uint64_t(page)) sum = char(sum ^ bytes[offset]);
+  static_cast<void>(sum);
+}
+
 SafetensorsFile SafetensorsFile::open(const std::filesystem::path& path) {
   const std::string where = path.string();
   SafetensorsFile file;

@@ -46,6 +46,9 @@ class SafetensorsFile {
   // A read-only view into the mapping (no copy); keeps the mapping alive.
   Tensor tensor(const std::string& name) const;
   uint64_t file_size() const { return file_size_; }
+  // Reads the whole file into memory and into this mapping's page tables, so that a first pass over the
+  // tensors (an engine's first call) does not fault page by page. Throws naming the file on a read error.
+  void prefault() const;
 
  private:
   std::filesystem::path path_;

@@ -61,6 +61,7 @@ class Bundle {
   const TensorMap& packed_weights() const { return packed_; }  // packed GEMM weights, borrowed
   const nlohmann::json& manifest() const { return manifest_; }
   uint64_t file_size() const { return file_->file_size(); }
+  void prefault() const { file_->prefault(); }  // see SafetensorsFile::prefault
 
  private:
   std::filesystem::path path_;

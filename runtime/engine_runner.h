@@ -19,6 +19,9 @@ namespace wam {
 struct EngineOptions {
   std::optional<kernels::Isa> isa;          // default: the best this host supports (or WAM_ISA)
   int threads = ThreadPool::default_threads();
+  // Read the whole bundle into memory at load, so that the first call does not fault its weights in page by
+  // page (on base: seconds). Off for tools that only look at the plans (wam inspect).
+  bool prefault = true;
 };
 
 class EngineModel {

@@ -71,7 +71,7 @@ json plan_json(const Plan& p, const Graph& g) {
 }
 
 json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
-  const auto model = EngineModel::load(path, EngineOptions{isa, 1});
+  const auto model = EngineModel::load(path, EngineOptions{isa, 1, /*prefault=*/false});
   const Bundle& b = model->bundle();
   const json& m = b.manifest();
   json steps = json::array();

@@ -2,6 +2,11 @@
 // by the executor on every ISA this host has, against the reference executor on the same graph.
 #include "engine/plan.h"
 
+#include <unistd.h>
+
+#include <cstddef>
+#include <fstream>
+
 #include "engine/arena.h"
 #include "engine/reference_executor.h"
 #include "graph/pipeline.h"
@@ -110,6 +115,24 @@ std::vector<Case> cases() {
 INSTANTIATE_TEST_SUITE_P(All, PlanTest, ::testing::ValuesIn(cases()), [](const ::testing::TestParamInfo<Case>& info) {
   return info.param.preset + "_" + std::string(kernels::isa_name(info.param.isa)) + "_" + std::string(dtype_name(info.param.dtype));
 });
+
+// Resident pages of this process, from /proc/self/statm, in bytes.
+size_t resident_bytes() {
+  std::ifstream statm("/proc/self/statm");
+  size_t size = 0, resident = 0;
+  statm >> size >> resident;
+  return resident * size_t(::sysconf(_SC_PAGESIZE));
+}
+
+// A session reserves its arenas when created; Arena::reserve touches the memory then, so a first run does
+// not page-fault hundreds of MB of arena (base: 279 MB for the prologue).
+TEST(ArenaTest, ReserveTouchesTheMemory) {
+  const size_t before = resident_bytes();
+  Arena arena(64 << 20, 1 << 20);
+  const size_t after = resident_bytes();
+  EXPECT_GE(after - before, size_t(64 + 4 - 2) << 20) << "the 64 MB arena and 4 MB of scratch are resident";
+  EXPECT_EQ(std::to_integer<int>(arena.data()[(64 << 20) - 1]), 0);
+}
 
 }  // namespace
 }  // namespace wam

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <cctype>
 #include <cstdint>
 #include <cstring>
 #include <fstream>
@@ -738,6 +739,39 @@ TEST_F(WeightStoreTest, CorruptShardErrorNamesIndexAndShard) {
   const fs::path bad = write_raw("a.safetensors", "short");
   const fs::path path = index({{"x", "a.safetensors"}});
   EXPECT_INDEX_REJECTED(path, HasSubstr("a.safetensors: file is 5 bytes, shorter than the 8-byte header length"));
+}
+
+// Kilobytes of `path`'s mapping in this process's page tables (the Rss of its /proc/self/smaps entry).
+long mapped_rss_kb(const std::filesystem::path& path) {
+  std::ifstream smaps("/proc/self/smaps");
+  const std::string name = std::filesystem::canonical(path).string();
+  std::string line;
+  bool inside = false;
+  long rss = 0;
+  while (std::getline(smaps, line)) {
+    if (!line.empty() && std::isxdigit(static_cast<unsigned char>(line[0])) && line.find('-') != std::string::npos &&
+        line.find(' ') != std::string::npos) {
+      inside = line.size() >= name.size() && line.compare(line.size() - name.size(), name.size(), name) == 0;
+    } else if (inside && line.rfind("Rss:", 0) == 0) {
+      rss += std::stol(line.substr(4));
+    }
+  }
+  return rss;
+}
+
+// prefault() puts the whole file into the mapping's page tables (what an engine's first call would otherwise
+// fault in page by page); open() alone maps only what it reads, the header.
+TEST_F(SafetensorsTest, PrefaultMapsTheWholeFileIntoThePageTables) {
+  const fs::path file = dir_ / "w.safetensors";
+  const int64_t floats = 16 << 20 >> 2;  // 16 MiB
+  write_safetensors_streamed(file, {{"w", DType::F32, {floats}}}, {}, [](size_t, std::vector<std::byte>& bytes) {
+    for (size_t i = 0; i < bytes.size(); i += 4096) bytes[i] = std::byte{1};
+  });
+  const SafetensorsFile st = SafetensorsFile::open(file);
+  const long before = mapped_rss_kb(file);
+  EXPECT_LT(before, 4 * 1024) << "open() maps in only what it reads";
+  st.prefault();
+  EXPECT_GE(mapped_rss_kb(file), 16 * 1024) << "after prefault() every page of the 16 MiB file is mapped";
 }
 
 }  // namespace
