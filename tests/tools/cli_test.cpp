@@ -3,18 +3,17 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
-#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
-#include <sys/wait.h>
 #include <vector>
 
 #include "importer/safetensors.h"
 #include "tests/test_util.h"
+#include "tests/tools/run_wam.h"
 
 namespace wam {
 namespace {
@@ -22,43 +21,13 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-std::string quote(const std::string& s) {
-  std::string out = "'";
-  for (char ch : s) out += ch == '\'' ? std::string("'\\''") : std::string(1, ch);
-  return out + "'";
-}
-
-std::string read_file(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-struct Result {
-  int code = -1;
-  std::string out, err;
-};
-
-std::ostream& operator<<(std::ostream& os, const Result& r) {
-  return os << "exit " << r.code << "\n--- stdout\n" << r.out << "--- stderr\n" << r.err;
-}
+using Result = testing::WamResult;
+using testing::read_text_file;
 
 class Cli : public ::testing::Test {
  protected:
   // Runs `wam ARGS...` (each argument quoted) with stdout and stderr captured.
-  Result wam(const std::vector<std::string>& args) {
-    std::string command = quote(WAM_CLI);
-    for (const std::string& a : args) command.append(" ").append(quote(a));
-    const fs::path out = tmp / "stdout.txt", err = tmp / "stderr.txt";
-    command.append(" >").append(quote(out.string())).append(" 2>").append(quote(err.string())).append(" </dev/null");
-    const int status = std::system(command.c_str());
-    Result r;
-    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + (WIFSIGNALED(status) ? WTERMSIG(status) : 0);
-    r.out = read_file(out);
-    r.err = read_file(err);
-    return r;
-  }
+  Result wam(const std::vector<std::string>& args) { return testing::run_wam(args, tmp.path()); }
 
   // Exit 1, nothing on stdout, exactly one line on stderr starting "wam: error: " and containing `parts`.
   ::testing::AssertionResult fails_with(const std::vector<std::string>& args, const std::vector<std::string>& parts) {
@@ -260,7 +229,7 @@ TEST_F(Cli, InspectMissingPath) {
 }
 
 TEST_F(Cli, InspectTruncatedSafetensors) {
-  const std::string bytes = read_file(model() / "scheduler.safetensors");
+  const std::string bytes = read_text_file(model() / "scheduler.safetensors");
   ASSERT_GT(bytes.size(), 100u);
   const fs::path cut = tmp / "cut.safetensors";
   std::ofstream(cut, std::ios::binary) << bytes.substr(0, bytes.size() - 17);
@@ -285,7 +254,7 @@ TEST_F(Cli, SynthRefusesANonEmptyDirectory) {
   fs::create_directory(dir);
   std::ofstream(dir / "keep.txt") << "precious";
   EXPECT_TRUE(fails_with({"synth", "--preset", "tiny", "-o", dir.string()}, {dir.string(), "not an empty directory"}));
-  EXPECT_EQ(read_file(dir / "keep.txt"), "precious");
+  EXPECT_EQ(read_text_file(dir / "keep.txt"), "precious");
   EXPECT_EQ(std::distance(fs::directory_iterator(dir), fs::directory_iterator{}), 1);
   // Over an existing export too.
   EXPECT_TRUE(fails_with({"synth", "--preset", "tiny", "-o", model().string()}, {model().string()}));

@@ -1,5 +1,5 @@
 // Runs the real `wam` binary (WAM_CLI) with its exit code, stdout and stderr captured, for the tests that
-// drive it end to end (check_weights_test, interrupted_convert_test).
+// drive it end to end (cli_test, check_weights_test, interrupted_convert_test).
 #pragma once
 
 #include <sys/wait.h>
