@@ -78,11 +78,23 @@ class InterruptedConvert : public ::testing::Test {
   fs::path out_dir() const { return tmp / "out"; }
   fs::path bundle() const { return out_dir() / "model.wamb"; }
 
-  // A bundle already at the destination (from the tiny export), and its bytes.
-  std::string previous_bundle() {
+  // Puts a bundle at the destination (from the tiny export) and keeps its bytes.
+  void write_previous_bundle() {
     convert_export(*exports_ / "tiny", bundle(), {});
     previous_ = testing::read_text_file(bundle());
-    return previous_;
+  }
+
+  // After an interrupted convert over write_previous_bundle()'s: that bundle is alone at the destination, byte
+  // for byte, and loads.
+  void expect_previous_bundle_kept() {
+    EXPECT_EQ(entries(out_dir()), std::set<std::string>{"model.wamb"});
+    EXPECT_TRUE(testing::read_text_file(bundle()) == previous_) << "the previous bundle changed";
+    EXPECT_EQ(Bundle::open(bundle()).config().action.hidden_dim, 32) << "the tiny bundle no longer loads";
+  }
+
+  // interrupt()'s `ready`: the convert has started writing into out_dir().
+  auto while_writing() {
+    return [this](pid_t pid, const fs::path&) { return is_writing(pid, out_dir()); };
   }
 
   // Converts `small` to bundle() (with --force) and sends `sig` once `ready` says so. Retried, with the
@@ -133,42 +145,37 @@ testing::TempDir* InterruptedConvert::exports_ = nullptr;
 
 TEST_F(InterruptedConvert, SigkillWhileWritingLeavesNothing) {
   fs::create_directory(out_dir());
-  ASSERT_TRUE(interrupt(SIGKILL, [&](pid_t pid, const fs::path&) { return is_writing(pid, out_dir()); }));
+  ASSERT_TRUE(interrupt(SIGKILL, while_writing()));
   EXPECT_TRUE(entries(out_dir()).empty()) << *entries(out_dir()).begin();
 }
 
 TEST_F(InterruptedConvert, SigintWhileWritingLeavesNothing) {
   fs::create_directory(out_dir());
-  ASSERT_TRUE(interrupt(SIGINT, [&](pid_t pid, const fs::path&) { return is_writing(pid, out_dir()); }));
+  ASSERT_TRUE(interrupt(SIGINT, while_writing()));
   EXPECT_TRUE(entries(out_dir()).empty()) << *entries(out_dir()).begin();
 }
 
 TEST_F(InterruptedConvert, SigkillWhileWritingKeepsThePreviousBundle) {
   fs::create_directory(out_dir());
-  const std::string before = previous_bundle();
-  ASSERT_TRUE(interrupt(SIGKILL, [&](pid_t pid, const fs::path&) { return is_writing(pid, out_dir()); }));
-  EXPECT_EQ(entries(out_dir()), std::set<std::string>{"model.wamb"});
-  EXPECT_TRUE(testing::read_text_file(bundle()) == before) << "the previous bundle changed";
-  EXPECT_EQ(Bundle::open(bundle()).config().action.hidden_dim, 32) << "the tiny bundle no longer loads";
+  write_previous_bundle();
+  ASSERT_TRUE(interrupt(SIGKILL, while_writing()));
+  expect_previous_bundle_kept();
 }
 
 TEST_F(InterruptedConvert, SigintWhileWritingKeepsThePreviousBundle) {
   fs::create_directory(out_dir());
-  const std::string before = previous_bundle();
-  ASSERT_TRUE(interrupt(SIGINT, [&](pid_t pid, const fs::path&) { return is_writing(pid, out_dir()); }));
-  EXPECT_EQ(entries(out_dir()), std::set<std::string>{"model.wamb"});
-  EXPECT_TRUE(testing::read_text_file(bundle()) == before) << "the previous bundle changed";
-  EXPECT_EQ(Bundle::open(bundle()).config().action.hidden_dim, 32);
+  write_previous_bundle();
+  ASSERT_TRUE(interrupt(SIGINT, while_writing()));
+  expect_previous_bundle_kept();
 }
 
 TEST_F(InterruptedConvert, SigintWhileCompilingKeepsThePreviousBundle) {
   fs::create_directory(out_dir());
-  const std::string before = previous_bundle();
+  write_previous_bundle();
   ASSERT_TRUE(interrupt(SIGINT, [&](pid_t, const fs::path& err) {
     return testing::read_text_file(err).find("compiling:") != std::string::npos;
   }));
-  EXPECT_EQ(entries(out_dir()), std::set<std::string>{"model.wamb"});
-  EXPECT_TRUE(testing::read_text_file(bundle()) == before) << "the previous bundle changed";
+  expect_previous_bundle_kept();
 }
 
 }  // namespace
