@@ -112,7 +112,7 @@ struct KernelTable {
   Isa isa;
   const char* f32_gemm_name;   // e.g. "f32_gemm_8x32__avx512"
   void (*f32_gemm)(const GemmArgs&);
-  const char* bf16_gemm_name;  // e.g. "bf16_gemm_16x32__amx"
+  const char* bf16_gemm_name;  // e.g. "bf16_gemm_32x32__amx"
   void (*bf16_gemm)(const GemmArgs&);
   const char* attention_name;
   void (*attention)(const AttentionArgs&);

@@ -1,10 +1,8 @@
 // bf16_gemm_8x32__avx512bf16: C[:, n_begin:n_end] = epilogue(bf16(A) . W^T) on the packed BF16 weight
 // ([panel][k/2][16][2], the VNNI layout vdpbf16ps reads as it is).
 //
-// A is rounded to bf16 pairs once per row block (vcvtne2ps2bf16: nearest even, NaN stays NaN) into a
-// per-thread buffer [rows][ceil(k/2) rounded up to 16] of 32-bit pairs, zero past k, so an odd k's last pair
-// is (a, 0) against the packing's (w, 0). The buffer is the caller's scratch (GemmArgs) or else thread_local, growing only: after the first call
-// of a given size no call allocates.
+// A is rounded to bf16 pairs once per row block into the per-thread buffer of bf16_rows.h
+// ([rows][ceil(k/2) rounded up to 16] pairs, zero past k): after the first call of a given size no call allocates.
 //
 // Tile: 8 rows x 32 columns (two 16-column panels) = 16 zmm accumulators. Per k pair: 2 weight loads (one
 // 64-byte line per panel: 16 columns x (k, k+1)), 8 broadcasts of an A pair and 16 vdpbf16ps, each 16 lanes x
@@ -25,10 +23,10 @@
 #include <array>
 #include <cstdint>
 #include <utility>
-#include <vector>
 
 #include "kernels/avx512/epilogue.h"
 #include "kernels/avx512bf16/bf16_gemm.h"
+#include "kernels/avx512bf16/bf16_rows.h"
 
 namespace wam::kernels::avx512bf16 {
 namespace {
@@ -42,35 +40,6 @@ constexpr int64_t kMc = 128;   // rows per row block (the parked accumulators: k
 
 // GCC 12's __m512bh is a vector of 32 shorts: a same-size vector cast reinterprets the bits.
 inline __m512bh as_bh(__m512i v) { return (__m512bh)v; }
-inline __m512i as_si(__m512bh v) { return (__m512i)v; }
-
-inline __mmask16 first_lanes(int64_t count) {
-  return static_cast<__mmask16>((1u << std::clamp<int64_t>(count, 0, 16)) - 1u);
-}
-
-// The calling thread's A buffer of at least `count` pairs.
-uint32_t* a_buffer(const GemmArgs& g, size_t count) {
-  // The caller's per-thread scratch when it is large enough (the engine always passes it: no allocation).
-  if (g.scratch && g.scratch_bytes >= count * sizeof(uint32_t)) return static_cast<uint32_t*>(g.scratch);
-  thread_local std::vector<uint32_t> buffer;
-  if (buffer.size() < count) buffer.resize(count);
-  return buffer.data();
-}
-
-// rows rows of A (row stride lda, k columns) as bf16 pairs: out[r * stride + j] = (A[r][2j], A[r][2j+1]),
-// the even k in the low half as in the packed weight; zero from k on. stride is a multiple of 16.
-void round_rows(const float* a, int64_t lda, int64_t rows, int64_t k, int64_t stride, uint32_t* out) {
-  for (int64_t r = 0; r < rows; ++r) {
-    const float* src = a + r * lda;
-    uint32_t* dst = out + r * stride;
-    for (int64_t j = 0; j < stride; j += 16) {
-      const int64_t k0 = 2 * j;
-      const __m512 lo = _mm512_maskz_loadu_ps(first_lanes(k - k0), src + k0);
-      const __m512 hi = _mm512_maskz_loadu_ps(first_lanes(k - k0 - 16), src + k0 + 16);
-      _mm512_storeu_si512(dst + j, as_si(_mm512_cvtne2ps_pbh(hi, lo)));  // bf16 0..15 from lo, 16..31 from hi
-    }
-  }
-}
 
 // One k chunk of one tile: MR rows of bf16 A pairs (a, row stride lda pairs, pairs [0, kc)) times NP panels of
 // the weight (w, panel stride wps uint16). Starts from zero (first) or from the parked accumulators in park

@@ -1,5 +1,5 @@
 // What the blocked SIMD BF16 GEMMs (kernels/avx2/bf16_gemm.cpp, kernels/avx512/bf16_gemm.cpp,
-// kernels/avx512bf16/bf16_gemm.cpp) add over gemm_test.cpp's shapes: k chunks of 128 and 256 pairs (k up to
+// kernels/avx512bf16/bf16_gemm.cpp, kernels/amx/bf16_gemm.cpp, the last also on emulated tiles) add over gemm_test.cpp's shapes: k chunks of 128 and 256 pairs (k up to
 // 300 there stays inside one), row blocks past 120/128 rows, the rounding of A into the per-thread buffer
 // (odd k, k = 0) and bitwise-equal results for any split of the columns. Checked on every ISA against a
 // double-precision loop on bf16-rounded A and W with the fp32 tolerance: the kernels' products are exact, only
@@ -73,11 +73,11 @@ struct Problem {
 constexpr Epilogue kEpilogues[] = {Epilogue::none, Epilogue::bias, Epilogue::gelu_tanh, Epilogue::silu,
                                    Epilogue::gated_residual};
 
-class Bf16GemmSimd : public ::testing::TestWithParam<Isa> {};
+class Bf16GemmSimd : public ::testing::TestWithParam<GemmCase> {};
 
 TEST_P(Bf16GemmSimd, ChunkAndRowBlockBoundaries) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
-  const auto& t = kernels::kernel_table(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
+  const auto& t = gemm_case_table(GetParam());
   constexpr float kFill = -777.0f;
   // k around the 128- and 256-pair chunks (odd and even), m around the 8/6-row tiles and the 120/128-row
   // blocks, n with partial panels.
@@ -95,8 +95,8 @@ TEST_P(Bf16GemmSimd, ChunkAndRowBlockBoundaries) {
 }
 
 TEST_P(Bf16GemmSimd, ColumnSplitsAreBitwiseEqual) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
-  const auto& t = kernels::kernel_table(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
+  const auto& t = gemm_case_table(GetParam());
   const Problem p(37, 150, 1101, 0, 0, 7);
   for (Epilogue e : kEpilogues) {
     std::vector<float> whole(static_cast<size_t>(p.m * p.ldc)), split(whole.size());
@@ -112,7 +112,37 @@ TEST_P(Bf16GemmSimd, ColumnSplitsAreBitwiseEqual) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(AllIsas, Bf16GemmSimd, ::testing::ValuesIn(all_isas()), isa_test_name);
+// An Inf in one weight makes its own column non-finite and changes no other: a kernel reading past a panel's
+// last k pair (into the next panel, whose first pairs are other columns) would multiply it by A's zero
+// padding and spread NaN to the wrong column.
+TEST_P(Bf16GemmSimd, NonFiniteWeightStaysInItsColumn) {
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
+  const auto& t = gemm_case_table(GetParam());
+  for (int64_t k : {1, 33, 250, 515}) {  // k pairs 1, 17, 125, 258: none a multiple of 16
+    Problem p(19, 70, k, 1, 2, static_cast<uint32_t>(k));
+    std::vector<float> clean(static_cast<size_t>(p.m * p.ldc));
+    t.bf16_gemm(p.args(Epilogue::bias, clean.data()));
+    const int64_t pairs = (k + 1) / 2;
+    for (const int64_t column : {16, 32, 69}) {  // the first column of panels 1 and 2, the last column
+      Problem bad = p;
+      const int64_t panel = column / 16, lane = column % 16;
+      bad.packed[static_cast<size_t>(panel * pairs * 32 + lane * 2)] = f32_to_bf16(INFINITY);  // its k = 0
+      std::vector<float> c(clean.size());
+      t.bf16_gemm(bad.args(Epilogue::bias, c.data()));
+      for (int64_t i = 0; i < p.m; ++i)
+        for (int64_t j = 0; j < p.n; ++j) {
+          const float v = c[i * p.ldc + j];
+          if (j == column)
+            ASSERT_FALSE(std::isfinite(v)) << t.bf16_gemm_name << " k=" << k << " C[" << i << ", " << j << "]";
+          else
+            ASSERT_EQ(v, clean[i * p.ldc + j]) << t.bf16_gemm_name << " k=" << k << " Inf in column " << column
+                                               << " reached C[" << i << ", " << j << "]";
+        }
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(AllIsas, Bf16GemmSimd, ::testing::ValuesIn(gemm_cases()), gemm_case_test_name);
 
 }  // namespace
 }  // namespace wam::testing

@@ -154,9 +154,9 @@ struct Problem {
 // for the portable, AVX2 and AVX-512 kernels alike), so the tolerance is not widened with k.
 constexpr double kGemmAtol = testing::kAtol, kGemmRtol = testing::kRtol;
 
-class GemmTest : public ::testing::TestWithParam<Isa> {
+class GemmTest : public ::testing::TestWithParam<testing::GemmCase> {
  protected:
-  const KernelTable& table() const { return kernels::kernel_table(GetParam()); }
+  const KernelTable& table() const { return testing::gemm_case_table(GetParam()); }
 
   void check_all_shapes(bool bf16) {
     uint32_t seed = 1;
@@ -253,49 +253,49 @@ class GemmTest : public ::testing::TestWithParam<Isa> {
 };
 
 TEST_P(GemmTest, F32MatchesReference) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_all_shapes(false);
 }
 
 TEST_P(GemmTest, Bf16MatchesReference) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_all_shapes(true);
 }
 
 TEST_P(GemmTest, F32ColumnRangesGiveSameBytes) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_column_ranges(false);
 }
 
 TEST_P(GemmTest, Bf16ColumnRangesGiveSameBytes) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_column_ranges(true);
 }
 
 TEST_P(GemmTest, F32ResidualMayAliasC) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_residual_in_place(false);
 }
 
 TEST_P(GemmTest, Bf16ResidualMayAliasC) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_residual_in_place(true);
 }
 
 TEST_P(GemmTest, F32NaNInARowPropagates) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_nan(false);
 }
 
 TEST_P(GemmTest, Bf16NaNInARowPropagates) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   check_nan(true);
 }
 
 TEST_P(GemmTest, KernelNamesCarryIsa) {
-  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   const KernelTable& t = table();
-  EXPECT_EQ(t.isa, GetParam());
+  EXPECT_EQ(t.isa, GetParam().isa);
   for (const char* name : {t.f32_gemm_name, t.bf16_gemm_name}) {
     ASSERT_NE(name, nullptr);
     const std::string s(name);
@@ -306,7 +306,7 @@ TEST_P(GemmTest, KernelNamesCarryIsa) {
   EXPECT_EQ(std::string(t.bf16_gemm_name).rfind("bf16_", 0), 0u) << t.bf16_gemm_name;
 }
 
-INSTANTIATE_TEST_SUITE_P(AllIsas, GemmTest, ::testing::ValuesIn(testing::all_isas()), testing::isa_test_name);
+INSTANTIATE_TEST_SUITE_P(AllIsas, GemmTest, ::testing::ValuesIn(testing::gemm_cases()), testing::gemm_case_test_name);
 
 }  // namespace
 }  // namespace wam

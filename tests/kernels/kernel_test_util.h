@@ -11,6 +11,7 @@
 #include "base/tensor.h"
 #include "engine/reference_executor.h"
 #include "graph/ir.h"
+#include "kernels/amx/bf16_gemm.h"
 #include "kernels/kernels.h"
 #include "tests/test_util.h"
 
@@ -49,6 +50,47 @@ inline std::vector<kernels::Isa> all_isas() {
 inline std::string isa_test_name(const ::testing::TestParamInfo<kernels::Isa>& info) {
   return std::string(kernels::isa_name(info.param));
 }
+
+// The GEMM tests run every ISA's table and "amx_emulated": the amx table with bf16_gemm_32x32__amx's tile
+// instructions carried out in software (kernels/amx/emulated_tiles.h), so that the AMX kernel's blocking and
+// edges are tested on hosts without AMX. It needs avx512bf16 (A's rounding and the epilogue are AVX-512 code).
+struct GemmCase {
+  kernels::Isa isa;
+  bool emulated_amx = false;
+};
+
+inline std::vector<GemmCase> gemm_cases() {
+  std::vector<GemmCase> cases;
+  for (kernels::Isa isa : all_isas()) cases.push_back({isa, false});
+  cases.push_back({kernels::Isa::amx, true});
+  return cases;
+}
+
+inline bool gemm_case_supported(GemmCase c) {
+  return kernels::isa_supported(c.emulated_amx ? kernels::Isa::avx512bf16 : c.isa);
+}
+
+inline const kernels::KernelTable& gemm_case_table(GemmCase c) {
+  if (!c.emulated_amx) return kernels::kernel_table(c.isa);
+  static const kernels::KernelTable emulated = [] {
+    kernels::KernelTable t = kernels::kernel_table(kernels::Isa::avx512bf16);
+    t.isa = kernels::Isa::amx;
+    t.bf16_gemm_name = "bf16_gemm_32x32__amx_emulated";
+    t.bf16_gemm = kernels::amx::bf16_gemm_32x32_emulated;
+    return t;
+  }();
+  return emulated;
+}
+
+inline std::string gemm_case_name(GemmCase c) {
+  return std::string(kernels::isa_name(c.isa)) + (c.emulated_amx ? "_emulated" : "");
+}
+inline void PrintTo(const GemmCase& c, std::ostream* os) { *os << gemm_case_name(c); }  // in test failure messages
+inline std::string gemm_case_test_name(const ::testing::TestParamInfo<GemmCase>& info) { return gemm_case_name(info.param); }
+
+// Use as the first line of a TEST_P over GemmCase.
+#define WAM_SKIP_UNSUPPORTED_GEMM_CASE(c) \
+  if (!::wam::testing::gemm_case_supported(c)) GTEST_SKIP() << "this host cannot run " << ::wam::testing::gemm_case_name(c)
 
 // The bf16 tolerance of the kernels issue: 0.02 + 0.01 |b| against the fp32 reference.
 constexpr double kBf16Atol = 0.02, kBf16Rtol = 0.01;
