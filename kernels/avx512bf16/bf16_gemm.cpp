@@ -10,13 +10,13 @@
 // fp32 accumulator; it treats bf16 denormals as zero and does not add the two products in the portable
 // kernel's order, so results differ from the portable kernel's in the last bits (deterministic all the same).
 //
-// Loop nest as in f32_gemm_8x32__avx512: row blocks of at most kMc rows (all of M for the DiT's action
-// tokens, so each weight panel is streamed from memory exactly once per call) -> panel pairs of
-// [n_begin, n_end) -> k chunks of kKp pairs -> tiles of at most 8 rows (rows split evenly). A chunk of a panel
-// pair (kKp x 2 x 64 B = 32 KiB, the same bytes as an f32 chunk but twice the k) stays in L1 while every tile
-// of the block passes over it; the first tile prefetches the next chunk, one line per panel per pair.
-// Accumulators are parked exactly between chunks, so every output element is the same chain of vdpbf16ps
-// over pairs 0, 1, ... whatever the column range, chunking or row split.
+// Loop nest as in f32_gemm_8x32__avx512: row blocks of at most row_block(stride) rows (all of M for the DiT's
+// action tokens, so each weight panel is streamed from memory exactly once per call) -> panel pairs of
+// [n_begin, n_end) -> tiles of at most 8 rows (rows split evenly), each over all k pairs with its accumulators
+// in registers. Every tile but the first reads the pair's weights (k/2 x 128 B) from L2; the first prefetches
+// kPrefetchLines pairs ahead in each panel. (Chunks of 256 pairs kept in L1, accumulators parked between them,
+// ran 6-25% slower on Zen 5.) Every output element is one chain of vdpbf16ps over pairs 0, 1, ... in order,
+// whatever the column range or row split.
 #include <immintrin.h>
 
 #include <algorithm>
@@ -34,53 +34,42 @@ namespace {
 using avx512::Out;
 using avx512::store_tile;
 
-constexpr int kMr = 8;         // rows per tile
-constexpr int64_t kKp = 256;   // k pairs per chunk: 256 x 2 panels x 64 B = 32 KiB of weights
-constexpr int64_t kMc = 128;   // rows per row block (the parked accumulators: kMc x 32 floats = 16 KiB)
+constexpr int kMr = 8;                  // rows per tile
+constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance: 4 KiB ahead per panel
+
+// Rows per row block: 128 while a block's buffered A (rows x 4 bytes per pair) stays within ~512 KiB, half of
+// L2 next to the pair's weights; 64 for longer rows (k > 2048).
+int64_t row_block(int64_t stride) { return stride * int64_t(sizeof(uint32_t)) > 4096 ? 64 : 128; }
 
 // GCC 12's __m512bh is a vector of 32 shorts: a same-size vector cast reinterprets the bits.
 inline __m512bh as_bh(__m512i v) { return (__m512bh)v; }
 
-// One k chunk of one tile: MR rows of bf16 A pairs (a, row stride lda pairs, pairs [0, kc)) times NP panels of
-// the weight (w, panel stride wps uint16). Starts from zero (first) or from the parked accumulators in park
-// ([MR][32]); parks them again unless out is given, in which case the tile is finished and stored. With PF,
-// prefetches one line of each of pf0 and pf1 per pair: the next chunk's weights.
+// One tile: MR rows of bf16 A pairs (a, row stride lda pairs) times NP panels of the weight (w, panel stride
+// wps uint16) over all `pairs`, then the epilogue and the store. With PF, prefetches one line per panel per pair,
+// kPrefetchLines pairs ahead (past a panel's end that is the next panel's start; past the weight's end harmless).
 template <int MR, int NP, bool PF>
-void tile(const uint32_t* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t kc, float* park, bool first,
-          const Out* out, const uint16_t* pf0, const uint16_t* pf1) {
+void tile(const uint32_t* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const Out& out) {
   __m512 acc[MR][NP];
   for (int r = 0; r < MR; ++r)
     for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_setzero_ps();
-  if (!first)
-    for (int r = 0; r < MR; ++r)
-      for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_load_ps(park + r * 32 + 16 * p);
   const uint32_t* ar[MR];
   for (int r = 0; r < MR; ++r) ar[r] = a + r * lda;
-  const uint16_t* w1 = w + (NP > 1 ? wps : 0);
 #pragma GCC unroll 4
-  for (int64_t kk = 0; kk < kc; ++kk) {
-    if constexpr (PF) {
-      _mm_prefetch(reinterpret_cast<const char*>(pf0 + kk * 32), _MM_HINT_T0);
-      _mm_prefetch(reinterpret_cast<const char*>(pf1 + kk * 32), _MM_HINT_T0);
-    }
+  for (int64_t kk = 0; kk < pairs; ++kk) {
+    if constexpr (PF)
+      for (int p = 0; p < NP; ++p)
+        _mm_prefetch(reinterpret_cast<const char*>(w + p * wps + (kk + kPrefetchLines) * 2 * kPanel), _MM_HINT_T0);
     __m512bh b[NP];
-    b[0] = as_bh(_mm512_loadu_si512(w + kk * 32));
-    if constexpr (NP > 1) b[1] = as_bh(_mm512_loadu_si512(w1 + kk * 32));
+    for (int p = 0; p < NP; ++p) b[p] = as_bh(_mm512_loadu_si512(w + p * wps + kk * 2 * kPanel));
     for (int r = 0; r < MR; ++r) {
       const __m512bh av = as_bh(_mm512_set1_epi32(static_cast<int>(ar[r][kk])));
       for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_dpbf16_ps(acc[r][p], b[p], av);
     }
   }
-  if (out) {
-    store_tile<MR, NP>(*out, acc);
-  } else {
-    for (int r = 0; r < MR; ++r)
-      for (int p = 0; p < NP; ++p) _mm512_store_ps(park + r * 32 + 16 * p, acc[r][p]);
-  }
+  store_tile<MR, NP>(out, acc);
 }
 
-using TileFn = void (*)(const uint32_t*, int64_t, const uint16_t*, int64_t, int64_t, float*, bool, const Out*,
-                        const uint16_t*, const uint16_t*);
+using TileFn = void (*)(const uint32_t*, int64_t, const uint16_t*, int64_t, int64_t, const Out&);
 
 template <int NP, bool PF, int... R>
 constexpr auto row_table(std::integer_sequence<int, R...>) {
@@ -101,10 +90,9 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t pairs = (g.k + 1) / 2;
   const int64_t wps = pairs * 2 * kPanel;          // uint16 per panel
   const int64_t stride = (pairs + 15) / 16 * 16;   // pairs per buffered row of A
-  const int64_t chunks = std::max<int64_t>(1, (pairs + kKp - 1) / kKp);
-  alignas(64) float park[kMc * 32];
+  const int64_t mc = row_block(stride);
   // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
-  const int64_t blocks = (g.m + kMc - 1) / kMc;
+  const int64_t blocks = (g.m + mc - 1) / mc;
   uint32_t* abuf = a_buffer(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
@@ -113,27 +101,11 @@ void bf16_gemm_8x32(const GemmArgs& g) {
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += 32) {
       const int np = g.n_end - n0 > 16 ? 2 : 1;
       const uint16_t* wg = w + (n0 / kPanel) * wps;
-      for (int64_t ci = 0; ci < chunks; ++ci) {
-        const int64_t p0 = ci * kKp, kc = std::min(kKp, pairs - p0);
-        const bool first = ci == 0, last = ci + 1 == chunks;
-        // The chunk after this one in the loop order, for the first tile to prefetch.
-        const uint16_t* pf0 = nullptr;
-        const uint16_t* pf1 = nullptr;
-        if (!last) {
-          pf0 = wg + (p0 + kc) * 2 * kPanel;
-          pf1 = np > 1 ? pf0 + wps : pf0;
-        } else if (n0 + 32 < g.n_end) {
-          pf0 = w + ((n0 + 32) / kPanel) * wps;
-          pf1 = g.n_end - (n0 + 32) > 16 ? pf0 + wps : pf0;
-        }
-        for (int64_t ti = 0; ti < tiles; ++ti) {
-          const int64_t r0 = ti * mb / tiles;
-          const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
-          const Out out{&g, m0 + r0, n0};
-          const bool pf = pf0 && r0 == 0;
-          kTiles[np - 1][pf][mr - 1](abuf + r0 * stride + p0, stride, wg + p0 * 2 * kPanel, wps, kc,
-                                     park + r0 * 32, first, last ? &out : nullptr, pf0, pf1);
-        }
+      for (int64_t ti = 0; ti < tiles; ++ti) {
+        const int64_t r0 = ti * mb / tiles;
+        const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
+        const Out out{&g, m0 + r0, n0};
+        kTiles[np - 1][ti == 0][mr - 1](abuf + r0 * stride, stride, wg, wps, pairs, out);
       }
     }
   }

@@ -1,6 +1,7 @@
 // What the blocked SIMD BF16 GEMMs (kernels/avx2/bf16_gemm.cpp, kernels/avx512/bf16_gemm.cpp,
-// kernels/avx512bf16/bf16_gemm.cpp, kernels/amx/bf16_gemm.cpp, the last also on emulated tiles) add over gemm_test.cpp's shapes: k chunks of 128 and 256 pairs (k up to
-// 300 there stays inside one), row blocks past 120/128 rows, the rounding of A into the per-thread buffer
+// kernels/avx512bf16/bf16_gemm.cpp, kernels/amx/bf16_gemm.cpp, the last also on emulated tiles) add over
+// gemm_test.cpp's shapes: k chunks of 128 and 256 pairs (k up to 300 there stays inside one), row blocks past
+// 64/120/128 rows, the rounding of A into the per-thread buffer
 // (odd k, k = 0) and bitwise-equal results for any split of the columns. Checked on every ISA against a
 // double-precision loop on bf16-rounded A and W with the fp32 tolerance: the kernels' products are exact, only
 // the fp32 accumulation differs.
@@ -79,10 +80,11 @@ TEST_P(Bf16GemmSimd, ChunkAndRowBlockBoundaries) {
   WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
   const auto& t = gemm_case_table(GetParam());
   constexpr float kFill = -777.0f;
-  // k around the 128- and 256-pair chunks (odd and even), m around the 8/6-row tiles and the 120/128-row
-  // blocks, n with partial panels.
-  for (int64_t m : {1, 6, 8, 13, 32, 121, 129, 250})
-    for (int64_t k : {0, 1, 255, 256, 257, 511, 512, 513, 1025})
+  // k around the 128- and 256-pair chunks (odd and even), the 16-pair AMX steps and the 2048 past which
+  // AVX512_BF16 blocks 64 rows; m around the 8/6-row and 16-row tiles and the 64/120/128-row blocks; n with
+  // partial panels.
+  for (int64_t m : {1, 6, 8, 13, 32, 63, 65, 121, 129, 250})
+    for (int64_t k : {0, 1, 255, 256, 257, 511, 512, 513, 1025, 2048, 2049, 2100})
       for (int64_t n : {3, 33, 80}) {
         const Problem p(m, n, k, 3, 5, static_cast<uint32_t>(m * 1000 + k * 10 + n));
         for (Epilogue e : kEpilogues) {

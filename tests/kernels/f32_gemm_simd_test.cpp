@@ -1,6 +1,6 @@
 // What the blocked SIMD F32 GEMMs (kernels/avx2/f32_gemm.cpp, kernels/avx512/f32_gemm.cpp) add over a plain
-// tile loop: k chunks (parked accumulators), row blocks, the next-chunk prefetch and the vectorized
-// activations. Checked on every ISA against a double-precision loop: shapes that cross the chunk and row-block
+// tile loop: k chunks with parked accumulators (AVX2), row blocks (of 64 rows once k > 1024 on AVX-512), the
+// weight prefetch and the vectorized activations. Checked on every ISA against a double-precision loop: shapes that cross the chunk and row-block
 // boundaries, bitwise-equal results for any split of the columns, a residual aliasing C, NaN and inf through
 // every epilogue, and the activations over a wide input range.
 #include <algorithm>
@@ -30,7 +30,10 @@ struct Problem {
   Problem(int64_t m_, int64_t n_, int64_t k_, int64_t lda_pad, int64_t ldc_pad, uint32_t seed)
       : m(m_), n(n_), k(k_), lda(k_ + lda_pad), ldc(n_ + ldc_pad) {
     a = random_floats(static_cast<size_t>(m * lda), seed);
-    w = random_floats(static_cast<size_t>(n * k), seed + 1, -0.5f, 0.5f);
+    // Weights scaled by 1/sqrt(k), as trained layers are, so the outputs (and the fp32 rounding against the
+    // double loop) stay O(1) whatever k: the fp32 tolerance holds at k = 1100 as at 17.
+    const float scale = 1.0f / std::sqrt(static_cast<float>(std::max<int64_t>(k, 1)));
+    w = random_floats(static_cast<size_t>(n * k), seed + 1, -scale, scale);
     packed.resize(kernels::packed_f32_elements(n, k));
     kernels::pack_f32(w.data(), n, k, packed.data());
     bias = random_floats(static_cast<size_t>(n), seed + 2);
@@ -76,9 +79,10 @@ TEST_P(F32GemmSimd, ChunkAndRowBlockBoundaries) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   const auto& t = kernels::kernel_table(GetParam());
   constexpr float kFill = -777.0f;
-  // k around the 256-step chunk, m around the 8/6-row tiles and the 120/128-row blocks, n with partial panels.
-  for (int64_t m : {1, 5, 6, 8, 13, 32, 121, 129, 250})
-    for (int64_t k : {0, 1, 17, 255, 256, 257, 700})
+  // k around the 256-step chunk and the 1024 past which AVX-512 blocks 64 rows, m around the 8/6-row tiles and
+  // the 64/120/128-row blocks, n with partial panels.
+  for (int64_t m : {1, 5, 6, 8, 13, 32, 63, 65, 121, 129, 250})
+    for (int64_t k : {0, 1, 17, 255, 256, 257, 700, 1024, 1025, 1100})
       for (int64_t n : {3, 16, 33, 80}) {
         const Problem p(m, n, k, 3, 5, static_cast<uint32_t>(m * 1000 + k * 10 + n));
         for (Epilogue e : kEpilogues) {
