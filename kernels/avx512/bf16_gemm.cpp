@@ -14,9 +14,11 @@
 // ops, against 16 broadcasts of A and 32 FMAs (22 of the 32 zmm registers). Each accumulator takes k, then
 // k + 1, and each product is exact: the results are the portable kernel's, bit for bit.
 //
-// Loop nest, prefetch and determinism as in f32_gemm_8x32__avx512, with k chunks of kKp pairs (a chunk of a
-// panel pair is 32 KiB of bf16, the bytes of an f32 chunk, twice the k): every output element is the same FMA
-// chain over k = 0, 1, ... whatever the column range, chunking or row split.
+// Loop nest, prefetch and determinism as in f32_gemm_8x32__avx512: each tile runs over all k pairs with its
+// accumulators in registers, the first tile of a panel pair bringing the weights in (prefetching kPrefetchLines
+// pairs ahead) and the others reading them from L2. Every output element is the same FMA chain over
+// k = 0, 1, ... whatever the column range or row split. (Against the former k chunks of 256 pairs this loop
+// measured 0.92-1.04x on Zen 5 with --isa avx512: the kernel is bound by its 32 FMAs per pair, not by loads.)
 #include <immintrin.h>
 
 #include <algorithm>
@@ -31,9 +33,12 @@
 namespace wam::kernels::avx512 {
 namespace {
 
-constexpr int kMr = 8;         // rows per tile
-constexpr int64_t kKp = 256;   // k pairs per chunk: 256 x 2 panels x 64 B = 32 KiB of weights
-constexpr int64_t kMc = 128;   // rows per row block (the parked accumulators: kMc x 32 floats = 16 KiB)
+constexpr int kMr = 8;                  // rows per tile
+constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance: 4 KiB ahead per panel
+
+// Rows per row block: 128 while a block's buffered A (rows x stride floats) stays within ~512 KiB, half of L2
+// next to the pair's weights; 64 for longer rows (k > 1024), as in f32_gemm_8x32__avx512.
+int64_t row_block(int64_t stride) { return stride * int64_t(sizeof(float)) > 4096 ? 64 : 128; }
 
 inline __mmask16 first_lanes(int64_t count) {
   return static_cast<__mmask16>((1u << std::clamp<int64_t>(count, 0, 16)) - 1u);
@@ -71,34 +76,27 @@ void round_rows(const float* a, int64_t lda, int64_t rows, int64_t k, int64_t st
   }
 }
 
-// One k chunk of one tile: MR rows of rounded A (a, row stride lda floats, k steps [0, 2 kc)) times NP panels
-// of the weight (w: kc pairs, panel stride wps uint16). Starts from zero (first) or from the parked
-// accumulators in park ([MR][32]); parks them again unless out is given, in which case the tile is finished
-// and stored. With PF, prefetches one line of each of pf0 and pf1 per pair: the next chunk's weights.
+// One tile: MR rows of rounded A (a, row stride lda floats) times NP panels of the weight (w, panel stride wps
+// uint16) over all `pairs`, then the epilogue and the store. With PF, prefetches one line per panel per pair,
+// kPrefetchLines pairs ahead (past a panel's end that is the next panel's start; past the weight's end harmless).
 template <int MR, int NP, bool PF>
-void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t kc, float* park, bool first,
-          const Out* out, const uint16_t* pf0, const uint16_t* pf1) {
+void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const Out& out) {
   __m512 acc[MR][NP];
   for (int r = 0; r < MR; ++r)
     for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_setzero_ps();
-  if (!first)
-    for (int r = 0; r < MR; ++r)
-      for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_load_ps(park + r * 32 + 16 * p);
   const float* ar[MR];
   for (int r = 0; r < MR; ++r) ar[r] = a + r * lda;
-  const uint16_t* w1 = w + (NP > 1 ? wps : 0);
   const __m512i high = _mm512_set1_epi32(static_cast<int>(0xffff0000u));
 #pragma GCC unroll 2
-  for (int64_t kk = 0; kk < kc; ++kk) {
-    if constexpr (PF) {
-      _mm_prefetch(reinterpret_cast<const char*>(pf0 + kk * 32), _MM_HINT_T0);
-      _mm_prefetch(reinterpret_cast<const char*>(pf1 + kk * 32), _MM_HINT_T0);
-    }
+  for (int64_t kk = 0; kk < pairs; ++kk) {
+    if constexpr (PF)
+      for (int p = 0; p < NP; ++p)
+        _mm_prefetch(reinterpret_cast<const char*>(w + p * wps + (kk + kPrefetchLines) * 2 * kPanel), _MM_HINT_T0);
     __m512 even[NP], odd[NP];
     for (int p = 0; p < NP; ++p) {  // (kAll: the plain shift trips GCC 12's false -Wmaybe-uninitialized)
-      const __m512i pairs = _mm512_loadu_si512((p == 0 ? w : w1) + kk * 32);
-      even[p] = _mm512_castsi512_ps(_mm512_maskz_slli_epi32(kAll, pairs, 16));
-      odd[p] = _mm512_castsi512_ps(_mm512_and_si512(pairs, high));
+      const __m512i pairs_p = _mm512_loadu_si512(w + p * wps + kk * 2 * kPanel);
+      even[p] = _mm512_castsi512_ps(_mm512_maskz_slli_epi32(kAll, pairs_p, 16));
+      odd[p] = _mm512_castsi512_ps(_mm512_and_si512(pairs_p, high));
     }
     for (int r = 0; r < MR; ++r) {
       const __m512 a0 = _mm512_set1_ps(ar[r][2 * kk]);
@@ -107,16 +105,10 @@ void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t k
       for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_fmadd_ps(a1, odd[p], acc[r][p]);
     }
   }
-  if (out) {
-    store_tile<MR, NP>(*out, acc);
-  } else {
-    for (int r = 0; r < MR; ++r)
-      for (int p = 0; p < NP; ++p) _mm512_store_ps(park + r * 32 + 16 * p, acc[r][p]);
-  }
+  store_tile<MR, NP>(out, acc);
 }
 
-using TileFn = void (*)(const float*, int64_t, const uint16_t*, int64_t, int64_t, float*, bool, const Out*,
-                        const uint16_t*, const uint16_t*);
+using TileFn = void (*)(const float*, int64_t, const uint16_t*, int64_t, int64_t, const Out&);
 
 template <int NP, bool PF, int... R>
 constexpr auto row_table(std::integer_sequence<int, R...>) {
@@ -137,10 +129,9 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t pairs = (g.k + 1) / 2;
   const int64_t wps = pairs * 2 * kPanel;              // uint16 per panel
   const int64_t stride = (2 * pairs + 15) / 16 * 16;   // floats per buffered row of A
-  const int64_t chunks = std::max<int64_t>(1, (pairs + kKp - 1) / kKp);
-  alignas(64) float park[kMc * 32];
+  const int64_t mc = row_block(stride);
   // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
-  const int64_t blocks = (g.m + kMc - 1) / kMc;
+  const int64_t blocks = (g.m + mc - 1) / mc;
   float* abuf = a_buffer(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
@@ -149,27 +140,11 @@ void bf16_gemm_8x32(const GemmArgs& g) {
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += 32) {
       const int np = g.n_end - n0 > 16 ? 2 : 1;
       const uint16_t* wg = w + (n0 / kPanel) * wps;
-      for (int64_t ci = 0; ci < chunks; ++ci) {
-        const int64_t p0 = ci * kKp, kc = std::min(kKp, pairs - p0);
-        const bool first = ci == 0, last = ci + 1 == chunks;
-        // The chunk after this one in the loop order, for the first tile to prefetch.
-        const uint16_t* pf0 = nullptr;
-        const uint16_t* pf1 = nullptr;
-        if (!last) {
-          pf0 = wg + (p0 + kc) * 2 * kPanel;
-          pf1 = np > 1 ? pf0 + wps : pf0;
-        } else if (n0 + 32 < g.n_end) {
-          pf0 = w + ((n0 + 32) / kPanel) * wps;
-          pf1 = g.n_end - (n0 + 32) > 16 ? pf0 + wps : pf0;
-        }
-        for (int64_t ti = 0; ti < tiles; ++ti) {
-          const int64_t r0 = ti * mb / tiles;
-          const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
-          const Out out{&g, m0 + r0, n0};
-          const bool pf = pf0 && r0 == 0;
-          kTiles[np - 1][pf][mr - 1](abuf + r0 * stride + 2 * p0, stride, wg + p0 * 2 * kPanel, wps, kc,
-                                     park + r0 * 32, first, last ? &out : nullptr, pf0, pf1);
-        }
+      for (int64_t ti = 0; ti < tiles; ++ti) {
+        const int64_t r0 = ti * mb / tiles;
+        const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
+        const Out out{&g, m0 + r0, n0};
+        kTiles[np - 1][ti == 0][mr - 1](abuf + r0 * stride, stride, wg, wps, pairs, out);
       }
     }
   }
