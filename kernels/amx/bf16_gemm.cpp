@@ -27,6 +27,7 @@
 #include <cstdint>
 #include <cstring>
 
+#include "kernels/a_block.h"
 #include "kernels/amx/emulated_tiles.h"
 #include "kernels/amx/hardware_tiles.h"
 #include "kernels/avx512/epilogue.h"
@@ -37,7 +38,6 @@ namespace {
 
 using avx512::Out;
 using avx512::store_tile;
-using avx512bf16::a_buffer;
 using avx512bf16::round_rows;
 
 constexpr int64_t kTileRows = 16;   // rows of an A / C tile
@@ -111,7 +111,7 @@ void gemm(const GemmArgs& g) {
   const int64_t stride = (pairs + kTilePairs - 1) / kTilePairs * kTilePairs;  // pairs per buffered row of A
   const int64_t steps = pairs / kTilePairs, tail = pairs % kTilePairs;
   const int64_t blocks = (g.m + kMc - 1) / kMc;
-  uint32_t* abuf = a_buffer(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  uint32_t* abuf = a_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   alignas(64) float cbuf[2 * kTileRows * kCStride];
   alignas(64) uint16_t tail_buf[2][kTilePairs * 2 * kPanel];
   const BlockFn<Tiles> blocks_fn[2][2] = {{&block<Tiles, 1, 1>, &block<Tiles, 1, 2>}, {&block<Tiles, 2, 1>, &block<Tiles, 2, 2>}};

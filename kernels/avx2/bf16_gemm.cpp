@@ -3,9 +3,8 @@
 // Half the weight bytes of f32_gemm_6x16__avx2 for the same FMA count.
 //
 // A is rounded to bf16 as the portable kernel rounds it (nearest even, NaN stays NaN) and kept as fp32 in a
-// per-thread buffer [rows][2 ceil(k/2) rounded up to 8], zero past k (an odd k's last pair then adds 0 x 0),
-// filled once per row block. The buffer is the caller's scratch (GemmArgs) or else thread_local, growing only: after the first call of a given
-// size no call allocates.
+// per-thread buffer (a_block.h) [rows][2 ceil(k/2) rounded up to 8], zero past k (an odd k's last pair then
+// adds 0 x 0), filled once per row block: after the first call of a given size no call allocates.
 //
 // Tile: 6 rows x one 16-column panel = 12 ymm accumulators, the 6x16 FMA3 shape of f32_gemm_6x16__avx2, whose
 // register budget (12 accumulators + 2 weight vectors + the broadcast A = 15 of 16 ymm) leaves no room to
@@ -27,8 +26,8 @@
 #include <array>
 #include <cstdint>
 #include <utility>
-#include <vector>
 
+#include "kernels/a_block.h"
 #include "kernels/avx2/bf16_gemm.h"
 #include "kernels/avx2/epilogue.h"
 
@@ -38,15 +37,6 @@ namespace {
 constexpr int kMr = 6;         // rows per tile
 constexpr int64_t kKp = 128;   // k pairs per chunk: 128 x 64 B = 8 KiB of bf16, 16 KiB widened
 constexpr int64_t kMc = 120;   // rows per row block at most (parked: kMc x 16 floats = 7.5 KiB)
-
-// The calling thread's A buffer of at least `count` floats.
-float* a_buffer(const GemmArgs& g, size_t count) {
-  // The caller's per-thread scratch when it is large enough (the engine always passes it: no allocation).
-  if (g.scratch && g.scratch_bytes >= count * sizeof(float)) return static_cast<float*>(g.scratch);
-  thread_local std::vector<float> buffer;
-  if (buffer.size() < count) buffer.resize(count);
-  return buffer.data();
-}
 
 // x rounded to the nearest bf16 (ties to even), as fp32: base/dtype.h's f32_to_bf16, 8 lanes at a time. A NaN
 // keeps its sign and high payload and is made quiet.
@@ -152,7 +142,7 @@ void bf16_gemm_6x16(const GemmArgs& g) {
   alignas(32) float wide[2 * kKp * kPanel];
   // Rows split evenly, as in f32_gemm_6x16__avx2 (M = 32 runs 6 + 6 + 5 + 5 + 5 + 5).
   const int64_t blocks = (g.m + kMc - 1) / kMc;
-  float* abuf = a_buffer(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  float* abuf = a_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kMr - 1) / kMr;

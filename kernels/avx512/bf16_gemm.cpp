@@ -4,9 +4,8 @@
 //
 // A is rounded to bf16 as the portable and AVX512_BF16 kernels round it (nearest even, NaN stays NaN), so all
 // bf16 kernels compute the same products, each exact in fp32. The rounded values are kept as fp32 in a
-// per-thread buffer [rows][2 ceil(k/2) rounded up to 16], zero past k (an odd k's last pair then adds
-// 0 x 0), filled once per row block. The buffer is the caller's scratch (GemmArgs) or else thread_local, growing only: after the first call of
-// a given size no call allocates.
+// per-thread buffer (a_block.h) [rows][2 ceil(k/2) rounded up to 16], zero past k (an odd k's last pair then
+// adds 0 x 0), filled once per row block: after the first call of a given size no call allocates.
 //
 // Tile: 8 rows x 32 columns (two panels) = 16 zmm accumulators. Per k pair: one 64-byte line per panel holds
 // 16 columns x (w[k], w[k+1]); a shift left by 16 of each 32-bit lane gives the 16 fp32 w[k] (the even bf16
@@ -25,8 +24,8 @@
 #include <array>
 #include <cstdint>
 #include <utility>
-#include <vector>
 
+#include "kernels/a_block.h"
 #include "kernels/avx512/bf16_gemm.h"
 #include "kernels/avx512/epilogue.h"
 
@@ -36,22 +35,6 @@ namespace {
 constexpr int kMr = 8;                  // rows per tile
 constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance: 4 KiB ahead per panel
 
-// Rows per row block: 128 while a block's buffered A (rows x stride floats) stays within ~512 KiB, half of L2
-// next to the pair's weights; 64 for longer rows (k > 1024), as in f32_gemm_8x32__avx512.
-int64_t row_block(int64_t stride) { return stride * int64_t(sizeof(float)) > 4096 ? 64 : 128; }
-
-inline __mmask16 first_lanes(int64_t count) {
-  return static_cast<__mmask16>((1u << std::clamp<int64_t>(count, 0, 16)) - 1u);
-}
-
-// The calling thread's A buffer of at least `count` floats.
-float* a_buffer(const GemmArgs& g, size_t count) {
-  // The caller's per-thread scratch when it is large enough (the engine always passes it: no allocation).
-  if (g.scratch && g.scratch_bytes >= count * sizeof(float)) return static_cast<float*>(g.scratch);
-  thread_local std::vector<float> buffer;
-  if (buffer.size() < count) buffer.resize(count);
-  return buffer.data();
-}
 
 // x rounded to the nearest bf16 (ties to even), as fp32: base/dtype.h's f32_to_bf16, 16 lanes at a time. A NaN
 // keeps its sign and high payload and is made quiet.
@@ -129,10 +112,10 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t pairs = (g.k + 1) / 2;
   const int64_t wps = pairs * 2 * kPanel;              // uint16 per panel
   const int64_t stride = (2 * pairs + 15) / 16 * 16;   // floats per buffered row of A
-  const int64_t mc = row_block(stride);
+  const int64_t mc = rows_per_block(stride * int64_t(sizeof(float)));  // 64 rows past k = 1024
   // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
   const int64_t blocks = (g.m + mc - 1) / mc;
-  float* abuf = a_buffer(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  float* abuf = a_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kMr - 1) / kMr;

@@ -6,7 +6,7 @@
 // Tried on Zen 5 and not taken (no faster, or slower): 12x32, 14x32, 8x48 and 6x64 tiles, a tile-interleaved
 // copy of A, and FMAs with an embedded-broadcast A operand (a third slower).
 //
-// Loop nest (outer to inner): row blocks of at most row_block(k) rows (all of M for the action tokens, so each
+// Loop nest (outer to inner): row blocks of at most rows_per_block() rows (all of M for the action tokens, so each
 // weight panel is streamed from memory exactly once per call) -> panel pairs of [n_begin, n_end) -> tiles of
 // at most 8 rows (rows split evenly), each over the whole k range with its accumulators in registers. The
 // pair's weights (k x 128 B, 128-512 KiB at the DiT's k) come from L2 for every tile but the first, which
@@ -25,6 +25,7 @@
 #include <cstdint>
 #include <utility>
 
+#include "kernels/a_block.h"
 #include "kernels/avx512/epilogue.h"
 #include "kernels/avx512/f32_gemm.h"
 
@@ -34,9 +35,6 @@ namespace {
 constexpr int kMr = 8;                   // rows per tile
 constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance, 4 KiB per panel (16-256 tried)
 
-// Rows per row block: 128 while the block's A (rows x k floats) stays within ~512 KiB, half of L2 next to the
-// pair's weights; 64 for longer rows (k > 1024).
-int64_t row_block(int64_t k) { return k * int64_t(sizeof(float)) > 4096 ? 64 : 128; }
 
 // One tile: MR rows of A (from a, row stride lda) times NP panels of the weight (w, panel stride wps floats)
 // over all k steps, then the epilogue and the store. With PF, prefetches one line per panel per k step,
@@ -83,7 +81,7 @@ void f32_gemm_8x32(const GemmArgs& g) {
   if (g.m <= 0 || g.n_end <= g.n_begin) return;
   const float* w = static_cast<const float*>(g.w);
   const int64_t wps = g.k * kPanel;
-  const int64_t mc = row_block(g.k);
+  const int64_t mc = rows_per_block(g.k * int64_t(sizeof(float)));
   // Rows are split evenly (blocks of at most mc, tiles of at most kMr): M = 20 runs 7 + 7 + 6 rather than
   // 8 + 8 + 4, whose short tile would have too few accumulator chains to hide the FMA latency.
   const int64_t blocks = (g.m + mc - 1) / mc;

@@ -21,8 +21,6 @@
 namespace wam::kernels::avx512 {
 namespace {
 
-inline __mmask16 tail_mask(int64_t n) { return static_cast<__mmask16>((1u << n) - 1u); }
-
 // Sum over x[0, n) of f(v) for v a zmm of x (masked-off tail lanes must map to 0: f gets the lane mask).
 template <class F>
 inline float row_sum(const float* x, int64_t n, F f) {
@@ -37,7 +35,7 @@ inline float row_sum(const float* x, int64_t n, F f) {
   __m512 t = _mm512_setzero_ps();
   for (; i + 16 <= n; i += 16) t = _mm512_add_ps(t, f(_mm512_loadu_ps(x + i), kAll));
   if (i < n) {
-    const __mmask16 m = tail_mask(n - i);
+    const __mmask16 m = first_lanes(n - i);
     t = _mm512_add_ps(t, f(_mm512_maskz_loadu_ps(m, x + i), m));
   }
   return hsum_ps(_mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(_mm512_add_ps(s2, s3), t)));
@@ -61,7 +59,7 @@ void layer_norm_rows(const RowArgs& a) {
     // One step of 16 (Tail: the last c % 16, masked); W, B, S, T as the flags say.
     const auto step = [&](int64_t i, auto tail) {
       constexpr bool kTail = decltype(tail)::value;
-      const __mmask16 m = kTail ? tail_mask(c - i) : kAll;
+      const __mmask16 m = kTail ? first_lanes(c - i) : kAll;
       const auto load = [&](const float* p) { return kTail ? _mm512_maskz_loadu_ps(m, p) : _mm512_loadu_ps(p); };
       __m512 v = _mm512_mul_ps(_mm512_sub_ps(load(x + i), mv), inv);
       if constexpr (W && B) {
@@ -112,7 +110,7 @@ void rms_norm_rows(const RowArgs& a) {
       _mm512_storeu_ps(y + i, v);
     }
     if (i < c) {
-      const __mmask16 m = tail_mask(c - i);
+      const __mmask16 m = first_lanes(c - i);
       __m512 v = _mm512_mul_ps(_mm512_maskz_loadu_ps(m, x + i), inv);
       if constexpr (W) v = _mm512_mul_ps(v, _mm512_maskz_loadu_ps(m, a.weight + i));
       _mm512_mask_storeu_ps(y + i, m, v);
@@ -125,7 +123,7 @@ inline void elementwise(const float* x, float* y, int64_t count, F f) {
   int64_t i = 0;
   for (; i + 16 <= count; i += 16) _mm512_storeu_ps(y + i, f(_mm512_loadu_ps(x + i)));
   if (i < count) {
-    const __mmask16 m = tail_mask(count - i);
+    const __mmask16 m = first_lanes(count - i);
     _mm512_mask_storeu_ps(y + i, m, f(_mm512_maskz_loadu_ps(m, x + i)));
   }
 }
@@ -150,7 +148,7 @@ void rope(const RopeArgs& a) {
     for (int64_t j = 0; j < half; j += 8) {
       const int64_t pairs = half - j < 8 ? half - j : 8;
       const bool full = pairs == 8;
-      const __mmask16 mc = tail_mask(pairs), mx = static_cast<__mmask16>((1u << (2 * pairs)) - 1u);
+      const __mmask16 mc = first_lanes(pairs), mx = first_lanes(2 * pairs);
       const __m512 c2 = _mm512_maskz_permutexvar_ps(kAll, dup, _mm512_maskz_loadu_ps(mc, cs + j));
       const __m512 s2 = _mm512_maskz_permutexvar_ps(kAll, dup, _mm512_maskz_loadu_ps(mc, sn + j));
       for (int64_t h = 0; h < a.heads; ++h) {

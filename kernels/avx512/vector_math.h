@@ -1,6 +1,7 @@
 // Internal to the AVX-512 kernels (kernels/avx512/ and kernels/avx512bf16/, both compiled with at least the
-// avx512 flags): the vectorized exp, the two activations built on it and a horizontal sum, shared by the GEMM
-// epilogues (epilogue.h), the row kernels (rows.cpp) and attention's online softmax (attention.cpp).
+// avx512 flags): lane masks, the vectorized exp, the two activations built on it and a horizontal sum, shared
+// by the GEMM kernels and their epilogues (epilogue.h), the row kernels (rows.cpp) and attention's online
+// softmax (attention.cpp).
 //
 // In an unnamed namespace, like epilogue.h: each including translation unit gets its own copy, compiled with
 // its own ISA flags, so the linker never merges an avx512bf16 build of these functions into the avx512 one.
@@ -8,12 +9,20 @@
 
 #include <immintrin.h>
 
+#include <algorithm>
+#include <cstdint>
+
 namespace wam::kernels::avx512 {
 namespace {
 
 // The maskz forms with every lane set stand for the plain max/min/roundscale/scalef: GCC 12 raises a false
 // -Wmaybe-uninitialized on the plain forms' _mm512_undefined_ps pass-through once they are inlined.
 constexpr __mmask16 kAll = 0xffff;
+
+// The first `count` lanes (count clamped to 0..16): the mask of a row's tail.
+inline __mmask16 first_lanes(int64_t count) {
+  return static_cast<__mmask16>((1u << std::clamp<int64_t>(count, 0, 16)) - 1u);
+}
 
 // exp(x) to ~1 ulp: x = n ln2 + r with |r| <= ln2/2 (Cody-Waite split of ln2), a degree-6 polynomial for
 // exp(r) (Cephes expf) and a scalef by 2^n, which overflows to inf and underflows to 0 by itself. The clamps

@@ -10,7 +10,7 @@
 // fp32 accumulator; it treats bf16 denormals as zero and does not add the two products in the portable
 // kernel's order, so results differ from the portable kernel's in the last bits (deterministic all the same).
 //
-// Loop nest as in f32_gemm_8x32__avx512: row blocks of at most row_block(stride) rows (all of M for the DiT's
+// Loop nest as in f32_gemm_8x32__avx512: row blocks of at most rows_per_block() rows (all of M for the DiT's
 // action tokens, so each weight panel is streamed from memory exactly once per call) -> panel pairs of
 // [n_begin, n_end) -> tiles of at most 8 rows (rows split evenly), each over all k pairs with its accumulators
 // in registers. Every tile but the first reads the pair's weights (k/2 x 128 B) from L2; the first prefetches
@@ -24,6 +24,7 @@
 #include <cstdint>
 #include <utility>
 
+#include "kernels/a_block.h"
 #include "kernels/avx512/epilogue.h"
 #include "kernels/avx512bf16/bf16_gemm.h"
 #include "kernels/avx512bf16/bf16_rows.h"
@@ -37,9 +38,6 @@ using avx512::store_tile;
 constexpr int kMr = 8;                  // rows per tile
 constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance: 4 KiB ahead per panel
 
-// Rows per row block: 128 while a block's buffered A (rows x 4 bytes per pair) stays within ~512 KiB, half of
-// L2 next to the pair's weights; 64 for longer rows (k > 2048).
-int64_t row_block(int64_t stride) { return stride * int64_t(sizeof(uint32_t)) > 4096 ? 64 : 128; }
 
 // GCC 12's __m512bh is a vector of 32 shorts: a same-size vector cast reinterprets the bits.
 inline __m512bh as_bh(__m512i v) { return (__m512bh)v; }
@@ -90,10 +88,10 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t pairs = (g.k + 1) / 2;
   const int64_t wps = pairs * 2 * kPanel;          // uint16 per panel
   const int64_t stride = (pairs + 15) / 16 * 16;   // pairs per buffered row of A
-  const int64_t mc = row_block(stride);
+  const int64_t mc = rows_per_block(stride * int64_t(sizeof(uint32_t)));  // 64 rows past k = 2048
   // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
   const int64_t blocks = (g.m + mc - 1) / mc;
-  uint32_t* abuf = a_buffer(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  uint32_t* abuf = a_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kMr - 1) / kMr;

@@ -1,8 +1,8 @@
 // Internal to the bf16-weight kernels that take bf16 dot products (kernels/avx512bf16/, kernels/amx/, both
-// compiled with at least the avx512bf16 flags): A rounded to bf16 pairs once per row block, into a per-thread
-// buffer of [rows][stride] 32-bit pairs, (A[r][2j], A[r][2j+1]) with the even k in the low half as in the
-// packed weight, zero from k on: an odd k's last pair is (a, 0) against the packing's (w, 0), and a row's tail
-// up to the stride multiplies only zeros.
+// compiled with at least the avx512bf16 flags): A rounded to bf16 pairs once per row block, into a_block.h's
+// per-thread buffer of [rows][stride] 32-bit pairs, (A[r][2j], A[r][2j+1]) with the even k in the low half as
+// in the packed weight, zero from k on: an odd k's last pair is (a, 0) against the packing's (w, 0), and a
+// row's tail up to the stride multiplies only zeros.
 //
 // In an unnamed namespace, as kernels/avx512/epilogue.h: each including translation unit keeps its own copy,
 // compiled with its own ISA flags.
@@ -10,31 +10,17 @@
 
 #include <immintrin.h>
 
-#include <algorithm>
 #include <cstdint>
-#include <vector>
 
-#include "kernels/kernels.h"
+#include "kernels/avx512/vector_math.h"
 
 namespace wam::kernels::avx512bf16 {
 namespace {
 
-inline __mmask16 first_lanes(int64_t count) {
-  return static_cast<__mmask16>((1u << std::clamp<int64_t>(count, 0, 16)) - 1u);
-}
-
-// The calling thread's A buffer of at least `count` pairs: the caller's per-thread scratch when it is large
-// enough (the engine always passes it: no allocation), else a thread_local buffer that only grows.
-inline uint32_t* a_buffer(const GemmArgs& g, size_t count) {
-  if (g.scratch && g.scratch_bytes >= count * sizeof(uint32_t)) return static_cast<uint32_t*>(g.scratch);
-  thread_local std::vector<uint32_t> buffer;
-  if (buffer.size() < count) buffer.resize(count);
-  return buffer.data();
-}
-
 // rows rows of A (row stride lda, k columns) into out (row stride `stride` pairs, a multiple of 16), rounded
 // to nearest even by vcvtne2ps2bf16 (NaN stays NaN).
 inline void round_rows(const float* a, int64_t lda, int64_t rows, int64_t k, int64_t stride, uint32_t* out) {
+  using avx512::first_lanes;
   for (int64_t r = 0; r < rows; ++r) {
     const float* src = a + r * lda;
     uint32_t* dst = out + r * stride;
