@@ -26,6 +26,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <optional>
 
 #include "kernels/a_block.h"
 #include "kernels/amx/emulated_tiles.h"
@@ -115,8 +116,7 @@ void gemm(const GemmArgs& g) {
   alignas(64) float cbuf[2 * kTileRows * kCStride];
   alignas(64) uint16_t tail_buf[2][kTilePairs * 2 * kPanel];
   const BlockFn<Tiles> blocks_fn[2][2] = {{&block<Tiles, 1, 1>, &block<Tiles, 1, 2>}, {&block<Tiles, 2, 1>, &block<Tiles, 2, 2>}};
-  TileConfig current;
-  bool configured = false;
+  std::optional<TileConfig> current;  // what ldtilecfg last loaded in this call
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kTileRows - 1) / kTileRows;
@@ -137,7 +137,7 @@ void gemm(const GemmArgs& g) {
         for (int r = 0; r <= rt; ++r) first_row[r] = (t + r) * mb / tiles;
         const int rows0 = int(first_row[1] - first_row[0]), rows1 = rt > 1 ? int(first_row[2] - first_row[1]) : 0;
         const TileConfig config = block_config(rows0, rows1);
-        if (!configured || !same_config(config, current)) Tiles::configure(config), current = config, configured = true;
+        if (!current || !same_config(config, *current)) Tiles::configure(config), current = config;
         const uint32_t* a[2] = {abuf + first_row[0] * stride, abuf + (rt > 1 ? first_row[1] : first_row[0]) * stride};
         blocks_fn[rt - 1][np - 1](a, stride, b, steps, tail_b, tail != 0, cbuf);
         for (int r = 0; r < rt; ++r) {
@@ -148,7 +148,7 @@ void gemm(const GemmArgs& g) {
       }
     }
   }
-  if (configured) Tiles::release();
+  if (current) Tiles::release();
 }
 
 }  // namespace
