@@ -274,7 +274,8 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
       s.n = w.shape[0];
       s.k = numel(w.shape) / s.n;
       s.m = numel(g.value(n.inputs[0]).shape) / s.k;
-      plan->scratch_floats_ = std::max(plan->scratch_floats_, kernels::gemm_scratch_bytes(s.m, s.k) / sizeof(float));
+      plan->scratch_floats_ =
+          std::max(plan->scratch_floats_, kernels::gemm_scratch_bytes(s.m, s.k, s.n) / sizeof(float));
     }
     if (n.op == Op::Add || n.op == Op::Sub || n.op == Op::Mul) {
       s.stride_a = broadcast_strides(g.value(n.inputs[0]).shape, s.out.shape);

@@ -64,12 +64,13 @@ struct GemmArgs {
   const float* residual = nullptr;  // gated_residual
   const float* gate = nullptr;      // gated_residual
   int64_t n_begin = 0, n_end = 0;   // the columns this call computes; n_begin a multiple of 16
-  // Per-thread scratch of at least gemm_scratch_bytes(m, k) (the bf16 kernels buffer A there, rounded to
+  // Per-thread scratch of at least gemm_scratch_bytes(m, k, n) (the bf16 kernels buffer A there, rounded to
   // bf16). Null: the kernel uses a thread_local buffer of its own, which allocates on a thread's first use.
   void* scratch = nullptr;
   size_t scratch_bytes = 0;
 };
-size_t gemm_scratch_bytes(int64_t m, int64_t k);  // enough for every ISA's GEMM: min(m, 128) rows of k + 32 floats
+// Enough for every ISA's GEMM: min(m, 128) rows of max(k + 32, n rounded up to 32) floats.
+size_t gemm_scratch_bytes(int64_t m, int64_t k, int64_t n);
 
 struct AttentionArgs {
   int64_t tq = 0, tk = 0, heads = 0, head_dim = 0;

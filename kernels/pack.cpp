@@ -36,9 +36,11 @@ void pack_bf16(const float* w, int64_t n, int64_t k, uint16_t* out) {
         }
 }
 
-size_t gemm_scratch_bytes(int64_t m, int64_t k) {
-  // The row blocks of every GEMM kernel hold at most 128 rows; a buffered row is k rounded up by < 32 floats.
-  return size_t(std::min<int64_t>(m, 128)) * size_t(k + 32) * sizeof(float);
+size_t gemm_scratch_bytes(int64_t m, int64_t k, int64_t n) {
+  // The row blocks of every GEMM kernel hold at most 128 rows; a buffered row of A is k rounded up by < 32
+  // floats, a row of parked accumulators 32 floats per pair of panels in the column range.
+  const int64_t row = std::max(k + 32, (n + 31) / 32 * 32);
+  return size_t(std::min<int64_t>(m, 128)) * size_t(row) * sizeof(float);
 }
 
 }  // namespace wam::kernels

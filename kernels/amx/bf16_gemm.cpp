@@ -112,7 +112,7 @@ void gemm(const GemmArgs& g) {
   const int64_t stride = (pairs + kTilePairs - 1) / kTilePairs * kTilePairs;  // pairs per buffered row of A
   const int64_t steps = pairs / kTilePairs, tail = pairs % kTilePairs;
   const int64_t blocks = (g.m + kMc - 1) / kMc;
-  uint32_t* abuf = a_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  uint32_t* abuf = scratch_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   alignas(64) float cbuf[2 * kTileRows * kCStride];
   alignas(64) uint16_t tail_buf[2][kTilePairs * 2 * kPanel];
   const BlockFn<Tiles> blocks_fn[2][2] = {{&block<Tiles, 1, 1>, &block<Tiles, 1, 2>}, {&block<Tiles, 2, 1>, &block<Tiles, 2, 2>}};

@@ -142,7 +142,7 @@ void bf16_gemm_6x16(const GemmArgs& g) {
   alignas(32) float wide[2 * kKp * kPanel];
   // Rows split evenly, as in f32_gemm_6x16__avx2 (M = 32 runs 6 + 6 + 5 + 5 + 5 + 5).
   const int64_t blocks = (g.m + kMc - 1) / kMc;
-  float* abuf = a_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  float* abuf = scratch_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kMr - 1) / kMr;

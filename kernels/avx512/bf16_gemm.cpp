@@ -115,7 +115,7 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t mc = rows_per_block(stride * int64_t(sizeof(float)));  // 64 rows past k = 1024
   // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
   const int64_t blocks = (g.m + mc - 1) / mc;
-  float* abuf = a_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  float* abuf = scratch_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kMr - 1) / kMr;

@@ -91,7 +91,7 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t mc = rows_per_block(stride * int64_t(sizeof(uint32_t)));  // 64 rows past k = 2048
   // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
   const int64_t blocks = (g.m + mc - 1) / mc;
-  uint32_t* abuf = a_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  uint32_t* abuf = scratch_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
   for (int64_t bi = 0; bi < blocks; ++bi) {
     const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
     const int64_t tiles = (mb + kMr - 1) / kMr;

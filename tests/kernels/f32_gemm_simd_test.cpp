@@ -1,7 +1,8 @@
 // What the blocked SIMD F32 GEMMs (kernels/avx2/f32_gemm.cpp, kernels/avx512/f32_gemm.cpp) add over a plain
-// tile loop: k chunks with parked accumulators (AVX2), row blocks (of 64 rows once k > 1024 on AVX-512), the
-// weight prefetch and the vectorized activations. Checked on every ISA against a double-precision loop: shapes that cross the chunk and row-block
-// boundaries, bitwise-equal results for any split of the columns, a residual aliasing C, NaN and inf through
+// tile loop: k chunks with parked accumulators (AVX2 always; AVX-512 past 64 rows and k = 1024), row blocks
+// (120 rows on AVX2, 128 on AVX-512), the weight prefetch and the vectorized activations.
+// Checked on every ISA against a double-precision loop: shapes that cross the chunk and row-block boundaries,
+// bitwise-equal results for any split of the columns and for any M, a residual aliasing C, NaN and inf through
 // every epilogue, and the activations over a wide input range.
 #include <algorithm>
 #include <cmath>
@@ -79,8 +80,9 @@ TEST_P(F32GemmSimd, ChunkAndRowBlockBoundaries) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   const auto& t = kernels::kernel_table(GetParam());
   constexpr float kFill = -777.0f;
-  // k around the 256-step chunk and the 1024 past which AVX-512 blocks 64 rows, m around the 8/6-row tiles and
-  // the 64/120/128-row blocks, n with partial panels.
+  // k around the 256- and 512-step chunks and the 1024 past which AVX-512 blocks 64 rows or chunks, m around
+  // the 8/6-row tiles, the 64/120/128-row blocks and the 64 rows past which AVX-512 chunks, n with partial
+  // panels.
   for (int64_t m : {1, 5, 6, 8, 13, 32, 63, 65, 121, 129, 250})
     for (int64_t k : {0, 1, 17, 255, 256, 257, 700, 1024, 1025, 1100})
       for (int64_t n : {3, 16, 33, 80}) {
@@ -112,16 +114,36 @@ TEST_P(F32GemmSimd, ColumnSplitsAreBitwiseEqual) {
   }
 }
 
+// A row's bytes do not depend on the rows computed with it: M = 150 at k = 1300 (two row blocks and, on
+// AVX-512, k chunks with parked accumulators) gives each row exactly what M = 1 gives it.
+TEST_P(F32GemmSimd, RowsAreBitwiseEqualWhateverM) {
+  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  const auto& t = kernels::kernel_table(GetParam());
+  const Problem p(150, 70, 1300, 2, 1, 13);
+  for (Epilogue e : kEpilogues) {
+    std::vector<float> whole(static_cast<size_t>(p.m * p.ldc)), single(whole.size());
+    t.f32_gemm(p.args(e, whole.data(), p.residual.data()));
+    for (int64_t i = 0; i < p.m; ++i) {
+      GemmArgs g = p.args(e, single.data() + i * p.ldc, p.residual.data() + i * p.ldc);
+      g.m = 1, g.a = p.a.data() + i * p.lda;
+      t.f32_gemm(g);
+    }
+    EXPECT_EQ(0, std::memcmp(whole.data(), single.data(), whole.size() * sizeof(float)))
+        << t.f32_gemm_name << " epilogue=" << int(e);
+  }
+}
+
 TEST_P(F32GemmSimd, ResidualMayAliasC) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   const auto& t = kernels::kernel_table(GetParam());
-  const Problem p(19, 45, 300, 1, 3, 11);
-  std::vector<float> c = p.residual;
-  t.f32_gemm(p.args(Epilogue::gated_residual, c.data(), c.data()));
-  std::vector<float> expected = p.expected(Epilogue::gated_residual, 0.0f);
-  for (int64_t i = 0; i < p.m; ++i)
-    for (int64_t j = p.n; j < p.ldc; ++j) expected[i * p.ldc + j] = p.residual[i * p.ldc + j];
-  EXPECT_TRUE(all_close(c, expected, kAtol, kRtol)) << t.f32_gemm_name;
+  for (const Problem& p : {Problem(19, 45, 300, 1, 3, 11), Problem(70, 45, 1100, 1, 3, 12)}) {
+    std::vector<float> c = p.residual;
+    t.f32_gemm(p.args(Epilogue::gated_residual, c.data(), c.data()));
+    std::vector<float> expected = p.expected(Epilogue::gated_residual, 0.0f);
+    for (int64_t i = 0; i < p.m; ++i)
+      for (int64_t j = p.n; j < p.ldc; ++j) expected[i * p.ldc + j] = p.residual[i * p.ldc + j];
+    EXPECT_TRUE(all_close(c, expected, kAtol, kRtol)) << t.f32_gemm_name << " m=" << p.m << " k=" << p.k;
+  }
 }
 
 // k = 1 and W = 1, so C = epilogue(x + bias) elementwise: the activations over a wide range, and NaN/inf.
