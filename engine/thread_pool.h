@@ -23,7 +23,7 @@
 // Exceptions thrown by a body are captured; after every chunk has finished, the first one captured is rethrown
 // in the caller (inline: the first throw propagates at once and later chunks do not run). The pool stays usable.
 //
-// Waiting: workers and the caller spin for a bounded few microseconds (pause instructions, also capped by an
+// Waiting: workers and the caller spin for a bounded 50 microseconds (pause instructions, also capped by an
 // iteration count) and then block on a per-thread mutex/condition variable; idle workers sleep. parallel_for does
 // not allocate after construction: the body is passed as a non-owning callable reference (ChunkFn).
 #pragma once
