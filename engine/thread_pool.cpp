@@ -45,8 +45,8 @@ inline void cpu_relax() {
 // blocks. The budget is the gap between two parallel ops (or the skew between two chunks) that a waiter rides
 // out awake: a worker that blocks costs the next op a futex wake, tens of microseconds on a VM, and the caller
 // then often runs that worker's chunk itself. With 4 us, two-thread GEMMs of 100-300 us (the action tokens')
-// ran 5-15% slower than with 50 us (bench/gemm_bench, bf16 and fp32, M = 16 and 32); 500 us gained nothing
-// more. Bounded, so a spinner never holds a core for longer than that from a thread it waits for.
+// ran 3-26% slower than with 50 us (bench/gemm_bench, 3 interleaved rounds, bf16 and fp32, M = 16 and 32);
+// 500 us gained nothing more. Bounded, so a spinner never holds a core for longer than that from a thread it waits for.
 constexpr auto kSpinTime = std::chrono::microseconds(50);
 constexpr int kSpinCheck = 16;
 constexpr int kSpinMaxPolls = 1 << 16;

@@ -35,7 +35,6 @@ namespace {
 constexpr int kMr = 8;                  // rows per tile
 constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance: 4 KiB ahead per panel
 
-
 // x rounded to the nearest bf16 (ties to even), as fp32: base/dtype.h's f32_to_bf16, 16 lanes at a time. A NaN
 // keeps its sign and high payload and is made quiet.
 inline __m512 round_to_bf16(__m512 x) {

@@ -42,7 +42,6 @@ constexpr int kMr = 8;                   // rows per tile
 constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance, 4 KiB per panel (16-256 tried)
 constexpr int64_t kKc = 512;            // k steps per chunk past 64 rows and k = 1024 (256, 384, 768, 1024 tried)
 
-
 // One tile: MR rows of A (from a, row stride lda) times NP panels of the weight (w, panel stride wps floats)
 // over k steps. Starts from zero, or from the accumulators parked at park_in ([MR][32]); ends parked at
 // park_out, or, when that is null (the last chunk), with the epilogue and the store. With PF, prefetches one

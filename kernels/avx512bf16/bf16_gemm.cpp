@@ -38,7 +38,6 @@ using avx512::store_tile;
 constexpr int kMr = 8;                  // rows per tile
 constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch distance: 4 KiB ahead per panel
 
-
 // GCC 12's __m512bh is a vector of 32 shorts: a same-size vector cast reinterprets the bits.
 inline __m512bh as_bh(__m512i v) { return (__m512bh)v; }
 
