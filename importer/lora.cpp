@@ -36,15 +36,6 @@ bool ends_with(const std::string& text, const std::string& suffix) {
 
 bool starts_with(const std::string& text, const std::string& prefix) { return text.rfind(prefix, 0) == 0; }
 
-// adapter_config.json as read, plus what AdapterConfig cannot hold: whether target_modules was PEFT's single
-// string form (a regex that must match the whole module path, or the special value "all-linear").
-struct ParsedConfig {
-  AdapterConfig config;
-  bool target_is_regex = false;
-  bool all_linear = false;
-  std::optional<std::regex> target_regex;
-};
-
 // PEFT matches a target_modules string with Python's re.fullmatch. libstdc++'s default executor backtracks,
 // so "(.*)*z" took exponential time on a module path, and its recursive compiler overflowed the stack on a
 // pattern nested 20,000 deep (found by fuzz/export_fuzz.cpp). Patterns are therefore limited in length and in
@@ -99,7 +90,7 @@ void reject_pattern(const json& j, const std::string& label, const std::string& 
          " (export the adapter with one ", what == "ranks" ? "r" : "lora_alpha", " for all modules)");
 }
 
-ParsedConfig parse_config_impl(const std::string& text, const std::string& label) {
+AdapterConfig parse_config_impl(const std::string& text, const std::string& label) {
   json j;
   j = with_context(label, [&] { return parse_strict_json(text, "field"); });
   if (!j.is_object()) fail(label, ": expected a JSON object, got ", shown(j));
@@ -109,8 +100,7 @@ ParsedConfig parse_config_impl(const std::string& text, const std::string& label
   };
   auto present = [&](const std::string& key) { return j.contains(key) && !j.at(key).is_null(); };
 
-  ParsedConfig parsed;
-  AdapterConfig& c = parsed.config;
+  AdapterConfig c;
 
   const json& type = get("peft_type");
   if (!type.is_string()) fail(label, ": peft_type: expected a string, got ", shown(type));
@@ -145,13 +135,11 @@ ParsedConfig parse_config_impl(const std::string& text, const std::string& label
   if (targets.is_string()) {
     const std::string pattern = targets.get<std::string>();
     if (pattern.empty()) fail(label, ": target_modules: expected a non-empty string, got \"\"");
-    parsed.target_is_regex = true;
     c.target_modules_is_regex = true;
-    parsed.all_linear = pattern == "all-linear";
-    if (!parsed.all_linear) {
+    if (pattern != "all-linear") {
       check_pattern_size(pattern, label);
       try {
-        parsed.target_regex.emplace(compile_target_regex(pattern));
+        c.target_regex = std::make_shared<const std::regex>(compile_target_regex(pattern));
       } catch (const std::regex_error& e) {
         fail(label, ": target_modules: invalid regular expression ", shown(targets), ": ", e.what());
       }
@@ -167,18 +155,12 @@ ParsedConfig parse_config_impl(const std::string& text, const std::string& label
 
   reject_pattern(j, label, "rank_pattern", "ranks");
   reject_pattern(j, label, "alpha_pattern", "alphas");
-  return parsed;
+  return c;
 }
 
 // PEFT's list semantics: an entry matches a module path equal to it or ending with "." + entry.
 bool suffix_match(const std::string& path, const std::string& entry) {
   return path == entry || ends_with(path, "." + entry);
-}
-
-bool target_covers(const ParsedConfig& c, const std::string& path) {
-  if (c.all_linear) return true;
-  if (c.target_is_regex) return std::regex_match(path, *c.target_regex);  // PEFT: re.fullmatch
-  return adapter_targets_module(c.config, path);
 }
 
 // modules_to_save names modules; a saved tensor is covered when one of its enclosing module paths matches.
@@ -259,7 +241,7 @@ bool is_scalar(const Shape& shape) { return shape.empty() || (shape.size() == 1 
 }  // namespace
 
 AdapterConfig parse_adapter_config(const std::string& json_text, const std::string& label) {
-  return parse_config_impl(json_text, label).config;
+  return parse_config_impl(json_text, label);
 }
 
 Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTargets& targets,
@@ -270,7 +252,7 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
   const std::string config_label = config_path.string();
   const std::string where = model_path.string();
 
-  std::optional<ParsedConfig> config;
+  std::optional<AdapterConfig> config;
   if (fs::exists(config_path)) config = parse_config_impl(read_text(config_path), config_label);
   if (!fs::exists(model_path)) fail(where, ": missing (the adapter's weights)");
   const SafetensorsFile file = SafetensorsFile::open(model_path);
@@ -382,7 +364,7 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
   };
 
   Adapter adapter;
-  if (config) adapter.config = config->config;
+  if (config) adapter.config = *config;
   adapter.naming = naming.name;
   for (const auto& [projection, s] : slots) {
     const Shape& base = targets.projections.at(projection);
@@ -406,13 +388,13 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
     if (lora.up.rank() != 2 || lora.up.dim(0) != out || lora.up.dim(1) != r)
       fail(where, ": ", quoted(up_key), ": expected shape [", out, ", ", r, "] (rank ", r, " from ", quoted(down_key),
            "), got ", shape_str(lora.up.shape()), base_text);
-    if (config && r != config->config.r)
-      fail(where, ": ", quoted(down_key), ": rank ", r, " differs from r = ", config->config.r, " in ", config_label);
+    if (config && r != config->r)
+      fail(where, ": ", quoted(down_key), ": rank ", r, " differs from r = ", config->r, " in ", config_label);
     // Matched against the path as written (PEFT trained on diffusers names) and the canonical one; kohya's
     // flattened path is no module path, so only the resolved projection counts there.
-    if (config && !(target_covers(*config, projection) || (!kohya && target_covers(*config, s.written))))
+    if (config && !(adapter_targets_module(*config, projection) || (!kohya && adapter_targets_module(*config, s.written))))
       fail(where, ": ", quoted(down_key), ": projection ", quoted(projection), " is not covered by target_modules ",
-           json(config->config.target_modules).dump(), " in ", config_label);
+           json(config->target_modules).dump(), " in ", config_label);
 
     if (s.keys.count(Part::Bias)) {
       const std::string& bias_key = s.keys.at(Part::Bias);
@@ -430,8 +412,8 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
       if (!std::isfinite(value)) fail(where, ": ", quoted(alpha_key), ": expected a finite value, got ", value);
       lora.scale = value / double(r);
     } else if (config) {
-      const double a = config->config.lora_alpha;
-      lora.scale = config->config.use_rslora ? a / std::sqrt(double(r)) : a / double(r);
+      const double a = config->lora_alpha;
+      lora.scale = config->use_rslora ? a / std::sqrt(double(r)) : a / double(r);
     } else {
       lora.scale = 1.0;
     }
@@ -444,9 +426,9 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
     if (t.shape() != expected)
       fail(where, ": ", quoted(key), ": expected shape ", shape_str(expected), " for the saved tensor ", quoted(name),
            ", got ", shape_str(t.shape()));
-    if (config && !saved_covers(config->config, name))
+    if (config && !saved_covers(*config, name))
       fail(where, ": ", quoted(key), ": saved tensor ", quoted(name),
-           " is not under a module listed in modules_to_save ", json(config->config.modules_to_save).dump(), " in ",
+           " is not under a module listed in modules_to_save ", json(config->modules_to_save).dump(), " in ",
            config_label);
     adapter.saved.emplace(name, t);
   }
@@ -456,18 +438,10 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
 
 bool adapter_targets_module(const AdapterConfig& config, const std::string& module_path) {
   if (config.target_modules_is_regex) {
-    const std::string& pattern = config.target_modules.at(0);
-    if (pattern == "all-linear") return true;
-    // Compiled once per pattern, not once per projection (a pattern may compile to 100,000 states).
-    thread_local std::pair<std::string, std::optional<std::regex>> compiled;
-    if (!compiled.second || compiled.first != pattern) {
-      try {
-        compiled = {pattern, compile_target_regex(pattern)};
-      } catch (const std::regex_error& e) {
-        fail("target_modules: invalid regular expression \"", pattern, "\": ", e.what());
-      }
-    }
-    return std::regex_match(module_path, *compiled.second);
+    if (config.target_modules.at(0) == "all-linear") return true;
+    // Compiled once, at parse time, not once per projection (a pattern may compile to 100,000 states).
+    if (!config.target_regex) fail("target_modules: the regular expression \"", config.target_modules[0], "\" was not compiled");
+    return std::regex_match(module_path, *config.target_regex);  // PEFT: re.fullmatch
   }
   for (const std::string& entry : config.target_modules)
     if (suffix_match(module_path, entry)) return true;

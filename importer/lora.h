@@ -14,6 +14,8 @@
 
 #include <filesystem>
 #include <map>
+#include <memory>
+#include <regex>
 #include <string>
 #include <vector>
 
@@ -38,10 +40,13 @@ struct AdapterConfig {
   std::vector<std::string> target_modules;
   bool target_modules_is_regex = false;  // PEFT's single-string form: a regex matched against the whole path
   std::vector<std::string> modules_to_save;
+  // That regex, compiled once by parse_adapter_config (null for a list or "all-linear"); shared by copies.
+  std::shared_ptr<const std::regex> target_regex;
 };
 
 // PEFT's rule for whether `module_path` is adapted: a list entry equals the path or is a "."-suffix of it; a
-// string is a regex that must match the whole path; "all-linear" matches every projection.
+// string is a regex that must match the whole path; "all-linear" matches every projection. Throws wam::Error
+// for a regex config that parse_adapter_config did not make (its regex not compiled).
 bool adapter_targets_module(const AdapterConfig& config, const std::string& module_path);
 
 struct Adapter {

@@ -159,11 +159,16 @@ TEST_F(FuzzFindings, TargetModulesRegexesAreBoundedAndMatchedWithoutBacktracking
   EXPECT_EQ(error_of("(.*)*z"), "no error");
   EXPECT_NE(error_of("(a)\\1").find("invalid regular expression"), std::string::npos) << "back-references need backtracking";
   // Exactly PEFT's full-match semantics still, on the polynomial executor.
-  AdapterConfig c;
-  c.target_modules_is_regex = true;
-  c.target_modules = {"(.*)*q"};
+  json with_q = seed;
+  with_q["target_modules"] = "(.*)*q";
+  const AdapterConfig c = parse_adapter_config(with_q.dump(), "adapter_config.json");
   EXPECT_TRUE(adapter_targets_module(c, "mixtures.action.blocks.0.self_attn.q"));
   EXPECT_FALSE(adapter_targets_module(c, "mixtures.action.blocks.0.self_attn.k"));
+  // A regex config that parse_adapter_config did not make has no compiled regex: an error, not a crash.
+  AdapterConfig by_hand;
+  by_hand.target_modules_is_regex = true;
+  by_hand.target_modules = {"(.*)*q"};
+  EXPECT_THROW(adapter_targets_module(by_hand, "mixtures.action.blocks.0.self_attn.q"), Error);
 }
 
 }  // namespace
