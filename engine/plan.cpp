@@ -85,6 +85,13 @@ struct Plan::Step {
   Operand out;
   const Tensor* packed = nullptr;  // the GEMM weight
   int64_t m = 0, n = 0, k = 0;
+  // A Linear stored straight into the slices of its columns that read it (see slice_readers): columns
+  // [start, start + length) of the product go to `out`, rows of `length`. Empty: the whole product to `out`.
+  struct Segment {
+    int64_t start = 0, length = 0;
+    Operand out;
+  };
+  std::vector<Segment> segments;
   std::vector<int64_t> stride_a, stride_b;  // broadcasting binary ops: input strides per output dim
 };
 
@@ -131,6 +138,25 @@ bool elementwise_in_place(Op op) {
     default:
       return false;
   }
+}
+
+// The Slice nodes that read node `i`'s output, when `i` is a Linear whose every reader is a Slice of its last
+// axis starting at a panel boundary (the compiler's merged q/k/v and cross-attention K/V projections), and the
+// output is not a graph output: the GEMM then stores each slice's columns into that slice's buffer, and
+// neither the merged product nor the copies exist. Otherwise empty.
+std::vector<int> slice_readers(const Graph& g, const std::vector<std::vector<int>>& readers, const std::vector<bool>& is_output,
+                               int i) {
+  const Node& n = g.nodes()[size_t(i)];
+  if (n.op != Op::Linear || is_output[n.output] || readers[n.output].empty()) return {};
+  const Shape& shape = g.value(n.output).shape;
+  for (int r : readers[n.output]) {
+    const Node& slice = g.nodes()[size_t(r)];
+    if (slice.op != Op::Slice) return {};
+    const int64_t axis = int64_t(slice.attrs.scalar("axis"));
+    if (axis != int64_t(shape.size()) - 1 && axis != -1) return {};
+    if (int64_t(slice.attrs.scalar("start")) % kernels::kPanel != 0) return {};
+  }
+  return readers[n.output];
 }
 
 // The profiler's op event of step `s` over [begin, end].
@@ -202,6 +228,20 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
   std::vector<bool> is_input(g.values().size(), false);
   for (ValueId id : g.inputs()) is_input[id] = true;
 
+  // GEMMs stored straight into their column slices: the slices' outputs live from the GEMM on, the merged
+  // product is never allocated and the Slice nodes run no step.
+  std::vector<std::vector<int>> readers(g.values().size());
+  for (int i = 0; i < end; ++i)
+    for (ValueId in : nodes[i].inputs) readers[in].push_back(i);
+  std::vector<std::vector<int>> direct(nodes.size());  // node -> its slice readers
+  std::vector<bool> absorbed(nodes.size(), false), unallocated(g.values().size(), false);
+  for (int i = 0; i < end; ++i) {
+    direct[i] = slice_readers(g, readers, is_output, i);
+    if (direct[i].empty()) continue;
+    unallocated[nodes[i].output] = true;
+    for (int r : direct[i]) absorbed[r] = true, first[nodes[r].output] = i;
+  }
+
   std::map<std::string, int> external;
   for (const std::string& name : options.external_inputs) {
     const ValueId id = g.find(name);
@@ -213,7 +253,7 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
   GreedyPlanner planner;
   std::vector<size_t> buffer(g.values().size(), SIZE_MAX);
   for (ValueId id = 0; id < ValueId(g.values().size()); ++id) {
-    if (first[id] < 0 || (is_input[id] && external.count(g.value(id).name))) continue;
+    if (first[id] < 0 || unallocated[id] || (is_input[id] && external.count(g.value(id).name))) continue;
     const Value& v = g.value(id);
     buffer[id] = planner.add_buffer(size_t(numel(v.shape)) * dtype_size(v.dtype), first[id], last[id]);
   }
@@ -257,15 +297,24 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     return o;
   };
 
-  for (const Node& n : nodes) {
+  for (int i = 0; i < end; ++i) {
+    const Node& n = nodes[i];
+    if (absorbed[i]) continue;
     Step s;
     s.op = n.op;
     s.name = n.name;
     s.flops = node_flops(g, n);
     s.attrs = n.attrs;
     const bool gemm = n.op == Op::Linear || n.op == Op::LinearGeluTanh || n.op == Op::LinearGatedResidual;
-    for (size_t i = 0; i < n.inputs.size(); ++i) s.in.push_back(operand(n.inputs[i], gemm && i == 1));
-    s.out = operand(n.output, false);
+    for (size_t j = 0; j < n.inputs.size(); ++j) s.in.push_back(operand(n.inputs[j], gemm && j == 1));
+    if (direct[i].empty()) {
+      s.out = operand(n.output, false);
+    } else {
+      s.out.shape = g.value(n.output).shape;
+      for (int r : direct[i])
+        s.segments.push_back({int64_t(nodes[r].attrs.scalar("start")), int64_t(nodes[r].attrs.scalar("length")),
+                              operand(nodes[r].output, false)});
+    }
     if (gemm) {
       const Value& w = g.value(n.inputs[1]);
       if (w.role != Role::Weight) fail("plan ", g.name(), ": node '", n.name, "' multiplies by a computed tensor; only weights are supported");
@@ -323,13 +372,30 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
                    : s.op == Op::LinearGatedResidual ? kernels::Epilogue::gated_residual
                    : a.bias ? kernels::Epilogue::bias : kernels::Epilogue::none;
         if (s.op == Op::LinearGatedResidual) a.residual = read(arena, s.in[3]), a.gate = read(arena, s.in[4]);
-        auto gemm = s.packed->dtype() == DType::BF16 ? kt.bf16_gemm : kt.f32_gemm;
+        const bool bf16 = s.packed->dtype() == DType::BF16;
+        auto gemm = bf16 ? kt.bf16_gemm : kt.f32_gemm;
         parallel(pool, profiler, s, name_, s.n, kernels::kPanel, [&](int64_t begin, int64_t end, int thread) {
           kernels::GemmArgs part = a;
-          part.n_begin = begin, part.n_end = end;
           part.scratch = scratch + size_t(thread) * scratch_floats_;
           part.scratch_bytes = scratch_floats_ * sizeof(float);
-          gemm(part);
+          if (s.segments.empty()) {
+            part.n_begin = begin, part.n_end = end;
+            return gemm(part);
+          }
+          // Each slice is the GEMM of its columns: its weight panels, its bias, its own rows of `length`.
+          for (const Step::Segment& seg : s.segments) {
+            const int64_t lo = std::max(begin, seg.start), hi = std::min(end, seg.start + seg.length);
+            if (lo >= hi) continue;
+            kernels::GemmArgs cols = part;
+            cols.n = seg.length;
+            cols.w = bf16 ? static_cast<const void*>(s.packed->data_as<uint16_t>() + kernels::packed_bf16_elements(seg.start, s.k))
+                          : static_cast<const void*>(s.packed->data_as<float>() + kernels::packed_f32_elements(seg.start, s.k));
+            if (cols.bias) cols.bias += seg.start;
+            cols.c = at(arena, seg.out);
+            cols.ldc = seg.length;
+            cols.n_begin = lo - seg.start, cols.n_end = hi - seg.start;
+            gemm(cols);
+          }
         });
         break;
       }

@@ -47,7 +47,10 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   for (const auto& [name, t] : context_ref) EXPECT_TRUE(all_close(context.at(name), t, atol, rtol)) << name;
   // The planner's target on the real plans: arena <= 1.05 x the largest simultaneously-live total. The tiny
   // preset's buffers are a few hundred bytes, where 64-byte alignment alone costs more than 5%: bounds only.
-  const double target = c.preset == "tiny" ? 2.0 : 1.05;
+  // The small step: 1.15. Its merged q/k/v GEMMs store into their three 16 KiB slices, all born at the GEMM
+  // (engine/plan.cpp), and best fit then ends 12% above the bound (114752 vs 102464 bytes), though below
+  // the 118848 bytes the step took while the slices were copies of a merged product (bound 114752).
+  double target = c.preset == "tiny" ? 2.0 : 1.05;
   auto planned_well = [&](const Plan& p) {
     return p.stats().arena_bytes >= p.stats().lower_bound_bytes && p.stats().arena_bytes <= p.stats().naive_bytes &&
            double(p.stats().arena_bytes) <= target * double(p.stats().lower_bound_bytes);
@@ -59,6 +62,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   step_in["context_mask"] = f.prologue.at("context_mask");
   // The step reads the prologue's outputs in place (external inputs), as a session runs it.
   for (const auto& [name, t] : context_ref) options.external_inputs.push_back(name);
+  if (c.preset == "small") target = 1.15;
   for (size_t i = 0; i < m.steps.size(); ++i) {
     auto step = Plan::build(m.steps[i], weights, options);
     EXPECT_EQ(step->external_inputs().size(), context_ref.size());
@@ -75,6 +79,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
                               {"state", Tensor::from_f32({config.proprio_dim}, testing::random_floats(size_t(config.proprio_dim), 3))},
                               {"text", f.inputs.text}, {"text_mask", f.inputs.text_mask}};
   options.external_inputs.clear();
+  if (c.preset == "small") target = 1.05;
   auto scheduler = Plan::build(m.scheduler, weights, options);
   EXPECT_TRUE(planned_well(*scheduler));
   const TensorMap got = run_plan(*scheduler, sched_in, arena, pool);
@@ -104,6 +109,47 @@ TEST(PlanDeterminism, Fp32ResultsAreIdenticalForAnyThreadCount) {
   }
 }
 
+// A Linear that only column slices at panel boundaries read (the compiler's merged q/k/v and cross-attention
+// K/V) stores each slice's columns straight into that slice's buffer: one step, no buffer for the merged
+// product, the reference executor's outputs. A slice off a panel boundary, or another reader, keeps the copies.
+TEST(PlanSlices, AMergedLinearStoresIntoItsSlices) {
+  enum Variant { aligned, unaligned, other_reader };
+  for (kernels::Isa isa : testing::all_isas()) {
+    if (!kernels::isa_supported(isa)) continue;
+    for (DType dtype : {DType::F32, DType::BF16})
+      for (Variant variant : {aligned, unaligned, other_reader}) {
+        Graph g("slices");
+        const ValueId x = g.add_input("x", DType::F32, {5, 40});
+        const ValueId y = g.add_node(Op::Linear, "merged", {x, g.add_weight("w", {80, 40}), g.add_weight("b", {80})});
+        const std::vector<std::pair<int64_t, int64_t>> parts =
+            variant == unaligned ? std::vector<std::pair<int64_t, int64_t>>{{0, 30}, {30, 18}, {48, 32}}
+                                 : std::vector<std::pair<int64_t, int64_t>>{{0, 32}, {32, 16}, {48, 32}};
+        for (size_t i = 0; i < parts.size(); ++i) {
+          const std::string name = "part" + std::to_string(i);
+          g.add_output(name, g.add_node(Op::Slice, name, {y}, Attrs().set("axis", 1).set("start", double(parts[i].first)).set("length", double(parts[i].second))));
+        }
+        if (variant == other_reader) g.add_output("twice", g.add_node(Op::Add, "twice", {y, y}));
+        const TensorMap w = {{"w", Tensor::from_f32({80, 40}, testing::random_floats(80 * 40, 1))},
+                             {"b", Tensor::from_f32({80}, testing::random_floats(80, 2))}};
+        const TensorMap in = {{"x", Tensor::from_f32({5, 40}, testing::random_floats(5 * 40, 3))}};
+        WeightStorePacked weights(w, dtype);
+        ThreadPool pool(2);
+        auto plan = Plan::build(g, weights, PlanOptions{dtype, isa, pool.threads(), {}});
+        const std::string what = cat(kernels::isa_name(isa), " ", dtype_name(dtype), " variant ", int(variant));
+        EXPECT_EQ(plan->stats().steps, variant == aligned ? 1u : variant == unaligned ? 4u : 5u) << what;
+        // Aligned: the input and the three slices, all live at the GEMM; no 5 x 80 product.
+        if (variant == aligned) {
+          EXPECT_EQ(plan->arena_bytes(), size_t(832 + 640 + 320 + 640)) << what;
+        }
+        Arena arena;
+        const TensorMap got = run_plan(*plan, in, arena, pool), want = run_reference(g, w, in);
+        const double atol = dtype == DType::BF16 ? testing::kBf16Atol : testing::kAtol;
+        const double rtol = dtype == DType::BF16 ? testing::kBf16Rtol : testing::kRtol;
+        for (const auto& [name, t] : want) EXPECT_TRUE(all_close(got.at(name), t, atol, rtol)) << what << " " << name;
+      }
+  }
+}
+
 std::vector<Case> cases() {
   std::vector<Case> out;
   for (const char* preset : {"tiny", "small"})
@@ -125,7 +171,7 @@ size_t resident_bytes() {
 }
 
 // A session reserves its arenas when created; Arena::reserve touches the memory then, so a first run does
-// not page-fault hundreds of MB of arena (base: 279 MB for the prologue).
+// not page-fault hundreds of MB of arena (base: 184 MB for the prologue).
 TEST(ArenaTest, ReserveTouchesTheMemory) {
   const size_t before = resident_bytes();
   Arena arena(64 << 20, 1 << 20);
