@@ -92,6 +92,10 @@ struct Plan::Step {
     Operand out;
   };
   std::vector<Segment> segments;
+  // An Attention over keys and values in two parts (see joint_parts): in[1] and in[2] are their first
+  // parts, of tk_head rows; tail their second parts.
+  std::vector<Operand> tail;
+  int64_t tk_head = 0;
   std::vector<int64_t> stride_a, stride_b;  // broadcasting binary ops: input strides per output dim
 };
 
@@ -157,6 +161,28 @@ std::vector<int> slice_readers(const Graph& g, const std::vector<std::vector<int
     if (int64_t(slice.attrs.scalar("start")) % kernels::kPanel != 0) return {};
   }
   return readers[n.output];
+}
+
+// The Concat nodes that make node `i`'s keys and values, when `i` is an Attention whose k and v are each a
+// Concat of two parts along the token axis that nothing else reads, with parts that meet at the same row
+// (the action tokens' joint attention over the cached video keys and their own): the kernel then reads the
+// parts in place (AttentionArgs::k_tail) and the Concats neither copy nor have a buffer. Otherwise empty.
+std::vector<int> joint_parts(const Graph& g, const std::vector<std::vector<int>>& readers, const std::vector<bool>& is_output,
+                             int i) {
+  const Node& n = g.nodes()[size_t(i)];
+  if (n.op != Op::Attention) return {};
+  std::vector<int> concats;
+  for (int input : {1, 2}) {
+    const ValueId id = n.inputs[size_t(input)];
+    const int c = g.value(id).producer;
+    if (c < 0 || is_output[id] || readers[id] != std::vector<int>{i}) return {};
+    const Node& concat = g.nodes()[size_t(c)];
+    if (concat.op != Op::Concat || concat.inputs.size() != 2 || int64_t(concat.attrs.scalar("axis")) != 0) return {};
+    concats.push_back(c);
+  }
+  const auto head_rows = [&](int c) { return g.value(g.nodes()[size_t(c)].inputs[0]).shape[0]; };
+  if (head_rows(concats[0]) != head_rows(concats[1])) return {};
+  return concats;
 }
 
 // The profiler's op event of step `s` over [begin, end].
@@ -241,6 +267,16 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     unallocated[nodes[i].output] = true;
     for (int r : direct[i]) absorbed[r] = true, first[nodes[r].output] = i;
   }
+  // Attentions over two-part keys: the Concats' parts live until the Attention reads them.
+  std::vector<std::vector<int>> joint(nodes.size());  // Attention node -> its key and value Concats
+  for (int i = 0; i < end; ++i) {
+    joint[i] = joint_parts(g, readers, is_output, i);
+    for (int c : joint[i]) {
+      absorbed[c] = true, unallocated[nodes[c].output] = true;
+      for (ValueId part : nodes[c].inputs)
+        if (first[part] >= 0) last[part] = std::max(last[part], i);
+    }
+  }
 
   std::map<std::string, int> external;
   for (const std::string& name : options.external_inputs) {
@@ -306,7 +342,12 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     s.flops = node_flops(g, n);
     s.attrs = n.attrs;
     const bool gemm = n.op == Op::Linear || n.op == Op::LinearGeluTanh || n.op == Op::LinearGatedResidual;
-    for (size_t j = 0; j < n.inputs.size(); ++j) s.in.push_back(operand(n.inputs[j], gemm && j == 1));
+    for (size_t j = 0; j < n.inputs.size(); ++j) {
+      const bool part = !joint[i].empty() && (j == 1 || j == 2);
+      const Node* concat = part ? &nodes[size_t(joint[i][j - 1])] : nullptr;
+      s.in.push_back(operand(concat ? concat->inputs[0] : n.inputs[j], gemm && j == 1));
+      if (concat) s.tail.push_back(operand(concat->inputs[1], false)), s.tk_head = g.value(concat->inputs[0]).shape[0];
+    }
     if (direct[i].empty()) {
       s.out = operand(n.output, false);
     } else {
@@ -401,9 +442,10 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
       }
       case Op::Attention: {
         kernels::AttentionArgs a;
-        a.tq = s.in[0].shape[0], a.tk = s.in[1].shape[0];
+        a.tq = s.in[0].shape[0], a.tk = s.in[1].shape[0] + (s.tail.empty() ? 0 : s.tail[0].shape[0]);
         a.heads = int64_t(s.attrs.scalar("heads")), a.head_dim = int64_t(s.attrs.scalar("head_dim"));
         a.q = read(arena, s.in[0]), a.k = read(arena, s.in[1]), a.v = read(arena, s.in[2]);
+        if (!s.tail.empty()) a.k_tail = read(arena, s.tail[0]), a.v_tail = read(arena, s.tail[1]), a.tk_head = s.tk_head;
         a.ldq = a.ldk = a.ldv = a.ldo = a.heads * a.head_dim;
         if (s.in.size() == 4) {
           a.mask = read<uint8_t>(arena, s.in[3]);

@@ -1,9 +1,11 @@
 // A plan: one compiled graph bound for execution. Every node becomes a step bound at build time to a kernel
 // of the chosen ISA and to arena offsets from the memory planner; weights are packed once into the layout
 // the GEMM kernels read. Running a plan touches only its arena and preallocated scratch: no heap allocation.
-// One exception to a step per node: a Linear that only Slices of its columns at 16-column boundaries read (the
-// compiler's merged projections) stores each slice's columns into that slice's output, so those Slices run no
-// step and the merged product has no buffer (stats().steps counts the steps that run).
+// Two exceptions to a step per node, copies that are not made (stats().steps counts the steps that run):
+// - a Linear that only Slices of its columns at 16-column boundaries read (the compiler's merged projections)
+//   stores each slice's columns into that slice's output: those Slices run no step, the product has no buffer;
+// - an Attention whose k and v are Concats of two parts along the token axis, read by nothing else and
+//   meeting at the same row (the action tokens' joint attention), reads the parts in place: no Concat runs.
 #pragma once
 
 #include <cstddef>

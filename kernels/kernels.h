@@ -78,6 +78,12 @@ struct AttentionArgs {
   const float* k = nullptr;  // [tk, heads*head_dim], row stride ldk
   const float* v = nullptr;  // [tk, heads*head_dim], row stride ldv
   int64_t ldq = 0, ldk = 0, ldv = 0;
+  // Keys and values in two parts along the token axis, as a joint attention over cached and new tokens has
+  // them (no concatenated copy): with k_tail set, key rows [0, tk_head) are k's and v's, rows [tk_head, tk)
+  // k_tail's and v_tail's (same row strides). Kernels read rows only through key_row() and value_row().
+  const float* k_tail = nullptr;
+  const float* v_tail = nullptr;
+  int64_t tk_head = 0;
   const uint8_t* mask = nullptr;  // null, [tk] (mask_per_query false) or [tq, tk]; nonzero = attend
   bool mask_per_query = false;
   float scale = 0;                // usually 1/sqrt(head_dim)
@@ -87,6 +93,8 @@ struct AttentionArgs {
   float* scratch = nullptr;       // at least attention_scratch_floats(tk) floats, per calling thread
 };
 size_t attention_scratch_floats(int64_t tk);
+const float* key_row(const AttentionArgs& args, int64_t j);    // key j's row (all heads)
+const float* value_row(const AttentionArgs& args, int64_t j);  // value j's row
 
 // Row-wise ops over [rows, c] with row stride equal to c; rows [row_begin, row_end).
 struct RowArgs {

@@ -193,7 +193,7 @@ void attention_head(const AttentionArgs& g, int64_t h) {
       // Pack the block, K transposed; past tk the last key stands in for K (its lanes are masked).
       {
         const float* krow[kKb];
-        for (int j = 0; j < kKb; ++j) krow[j] = g.k + (j0 + std::min(j, nk - 1)) * g.ldk + h * D;
+        for (int j = 0; j < kKb; ++j) krow[j] = key_row(g, j0 + std::min(j, nk - 1)) + h * D;
         for (int c = 0; c < ND; ++c) {
           __m256 r[8];
           for (int j = 0; j < kKb; ++j) r[j] = _mm256_loadu_ps(krow[j] + 8 * c);
@@ -203,7 +203,7 @@ void attention_head(const AttentionArgs& g, int64_t h) {
       }
       for (uint32_t keys = attended; keys; keys &= keys - 1) {
         const int j = __builtin_ctz(keys);
-        const float* src = g.v + (j0 + j) * g.ldv + h * D;
+        const float* src = value_row(g, j0 + j) + h * D;
         for (int c = 0; c < ND; ++c) _mm256_store_ps(vb[j] + 8 * c, _mm256_loadu_ps(src + 8 * c));
       }
 

@@ -14,6 +14,14 @@ namespace wam::kernels {
 // uses one row; SIMD kernels may block queries. Callers size their per-thread scratch with this.
 size_t attention_scratch_floats(int64_t tk) { return static_cast<size_t>(16 * ((tk + 15) / 16 * 16)); }
 
+const float* key_row(const AttentionArgs& args, int64_t j) {
+  return args.k_tail && j >= args.tk_head ? args.k_tail + (j - args.tk_head) * args.ldk : args.k + j * args.ldk;
+}
+
+const float* value_row(const AttentionArgs& args, int64_t j) {
+  return args.v_tail && j >= args.tk_head ? args.v_tail + (j - args.tk_head) * args.ldv : args.v + j * args.ldv;
+}
+
 namespace portable {
 namespace {
 
@@ -41,7 +49,7 @@ void attention(const AttentionArgs& args) {
       int64_t attended = 0;
       for (int64_t j = 0; j < tk; ++j) {
         if (mask && !mask[j]) continue;
-        const float s = dot(q, args.k + j * args.ldk + h * d, d) * args.scale;
+        const float s = dot(q, key_row(args, j) + h * d, d) * args.scale;
         scores[j] = s;
         top = s > top ? s : top;  // a NaN score is not the maximum; it reaches the output through its exp
         ++attended;
@@ -54,7 +62,7 @@ void attention(const AttentionArgs& args) {
         if (mask && !mask[j]) continue;
         const float p = std::exp(scores[j] - top);
         total += p;
-        const float* v = args.v + j * args.ldv + h * d;
+        const float* v = value_row(args, j) + h * d;
         for (int64_t c = 0; c < d; ++c) o[c] += p * v[c];
       }
       for (int64_t c = 0; c < d; ++c) o[c] /= total;

@@ -47,10 +47,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   for (const auto& [name, t] : context_ref) EXPECT_TRUE(all_close(context.at(name), t, atol, rtol)) << name;
   // The planner's target on the real plans: arena <= 1.05 x the largest simultaneously-live total. The tiny
   // preset's buffers are a few hundred bytes, where 64-byte alignment alone costs more than 5%: bounds only.
-  // The small step: 1.15. Its merged q/k/v GEMMs store into their three 16 KiB slices, all born at the GEMM
-  // (engine/plan.cpp), and best fit then ends 12% above the bound (114752 vs 102464 bytes), though below
-  // the 118848 bytes the step took while the slices were copies of a merged product (bound 114752).
-  double target = c.preset == "tiny" ? 2.0 : 1.05;
+  const double target = c.preset == "tiny" ? 2.0 : 1.05;
   auto planned_well = [&](const Plan& p) {
     return p.stats().arena_bytes >= p.stats().lower_bound_bytes && p.stats().arena_bytes <= p.stats().naive_bytes &&
            double(p.stats().arena_bytes) <= target * double(p.stats().lower_bound_bytes);
@@ -62,7 +59,6 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   step_in["context_mask"] = f.prologue.at("context_mask");
   // The step reads the prologue's outputs in place (external inputs), as a session runs it.
   for (const auto& [name, t] : context_ref) options.external_inputs.push_back(name);
-  if (c.preset == "small") target = 1.15;
   for (size_t i = 0; i < m.steps.size(); ++i) {
     auto step = Plan::build(m.steps[i], weights, options);
     EXPECT_EQ(step->external_inputs().size(), context_ref.size());
@@ -79,7 +75,6 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
                               {"state", Tensor::from_f32({config.proprio_dim}, testing::random_floats(size_t(config.proprio_dim), 3))},
                               {"text", f.inputs.text}, {"text_mask", f.inputs.text_mask}};
   options.external_inputs.clear();
-  if (c.preset == "small") target = 1.05;
   auto scheduler = Plan::build(m.scheduler, weights, options);
   EXPECT_TRUE(planned_well(*scheduler));
   const TensorMap got = run_plan(*scheduler, sched_in, arena, pool);
@@ -147,6 +142,46 @@ TEST(PlanSlices, AMergedLinearStoresIntoItsSlices) {
         const double rtol = dtype == DType::BF16 ? testing::kBf16Rtol : testing::kRtol;
         for (const auto& [name, t] : want) EXPECT_TRUE(all_close(got.at(name), t, atol, rtol)) << what << " " << name;
       }
+  }
+}
+
+// An Attention whose keys and values are Concats of two parts along the token axis (the action step's joint
+// attention over the cached video keys and its own) reads the parts in place: the Concats run no step and
+// have no buffer, and the outputs are the reference executor's. A Concat that something else reads, or k and
+// v parts that meet at different rows, keep the copies.
+TEST(PlanJointKeys, AnAttentionReadsTheConcatsParts) {
+  enum Variant { joint, other_reader, uneven };
+  for (kernels::Isa isa : testing::all_isas()) {
+    if (!kernels::isa_supported(isa)) continue;
+    for (Variant variant : {joint, other_reader, uneven}) {
+      Graph g("joint");
+      const int64_t width = 2 * 16;
+      const ValueId q = g.add_input("q", DType::F32, {4, width});
+      const ValueId k0 = g.add_input("k0", DType::F32, {6, width}), k1 = g.add_input("k1", DType::F32, {3, width});
+      const int64_t v_head = variant == uneven ? 5 : 6;  // uneven: v's parts meet at row 5, k's at row 6
+      const ValueId v0 = g.add_input("v0", DType::F32, {v_head, width}), v1 = g.add_input("v1", DType::F32, {9 - v_head, width});
+      // The second parts are computed in the plan (as the action K/V are), so their buffers must outlive the Concat.
+      const ValueId k1s = g.add_node(Op::Affine, "k1s", {k1}, Attrs().set("alpha", 2.0).set("beta", 0.5));
+      const ValueId v1s = g.add_node(Op::Affine, "v1s", {v1}, Attrs().set("alpha", -1.0).set("beta", 0.25));
+      const ValueId k = g.add_node(Op::Concat, "k", {k0, k1s}, Attrs().set("axis", 0.0));
+      const ValueId v = g.add_node(Op::Concat, "v", {v0, v1s}, Attrs().set("axis", 0.0));
+      // Something computed between the Concats and the Attention, which must not take the parts' memory.
+      const ValueId q2 = g.add_node(Op::Affine, "q2", {q}, Attrs().set("alpha", 1.5).set("beta", 0.0));
+      g.add_output("out", g.add_node(Op::Attention, "attention", {q2, k, v}, Attrs().set("heads", 2.0).set("head_dim", 16.0)));
+      if (variant == other_reader) g.add_output("k_copy", k);
+      TensorMap in;
+      uint32_t seed = 20;
+      for (const auto& [name, rows] : std::vector<std::pair<std::string, int64_t>>{{"q", 4}, {"k0", 6}, {"k1", 3}, {"v0", v_head}, {"v1", 9 - v_head}})
+        in[name] = Tensor::from_f32({rows, width}, testing::random_floats(size_t(rows * width), seed++));
+      WeightStorePacked weights(TensorMap{}, DType::F32);
+      ThreadPool pool(2);
+      auto plan = Plan::build(g, weights, PlanOptions{DType::F32, isa, pool.threads(), {"k0", "v0"}});
+      const std::string what = cat(kernels::isa_name(isa), " variant ", int(variant));
+      EXPECT_EQ(plan->stats().steps, variant == joint ? 4u : 6u) << what;
+      Arena arena;
+      const TensorMap got = run_plan(*plan, in, arena, pool), want = run_reference(g, TensorMap{}, in);
+      for (const auto& [name, t] : want) EXPECT_TRUE(all_close(got.at(name), t, testing::kAtol, testing::kRtol)) << what << " " << name;
+    }
   }
 }
 

@@ -99,16 +99,32 @@ struct AttnProblem {
     return testing::reference_op(Op::Attention, inputs, Attrs().set("heads", double(c.heads)).set("head_dim", double(c.head_dim))).to_f32();
   }
 
-  // out as a [tq, ldo] buffer of sentinels, then one call per head range.
-  std::vector<float> run(const KernelTable& t, const std::vector<std::pair<int64_t, int64_t>>& head_ranges) const {
+  // out as a [tq, ldo] buffer of sentinels, then one call per head range. With tk_head > 0, keys and values
+  // from tk_head on come from a second buffer of the same layout (AttentionArgs::k_tail), and the first
+  // buffer's rows from tk_head on are NaN: a kernel that read them would show.
+  std::vector<float> run(const KernelTable& t, const std::vector<std::pair<int64_t, int64_t>>& head_ranges, int64_t tk_head = 0) const {
+    std::vector<float> head = kv, tail;
+    size_t tail_v_offset = 0;
+    if (tk_head > 0) {
+      const int64_t rest = c.tk - tk_head;
+      tail.assign(size_t(2 * rest * width), 0.0f);
+      tail_v_offset = c.strided ? size_t(width) : size_t(rest * width);
+      for (int64_t j = tk_head; j < c.tk; ++j) {
+        std::memcpy(&tail[size_t((j - tk_head) * ldk)], k_at(j), size_t(width) * 4);
+        std::memcpy(&tail[tail_v_offset + size_t((j - tk_head) * ldv)], v_at(j), size_t(width) * 4);
+        for (int64_t e = 0; e < width; ++e)
+          head[size_t(j * ldk + e)] = head[v_offset + size_t(j * ldv + e)] = std::numeric_limits<float>::quiet_NaN();
+      }
+    }
     std::vector<float> out(size_t(c.tq * ldo), kSentinel);
     // NaN-filled scratch of exactly the contract's size: a kernel that reads scratch it did not write shows.
     std::vector<float> scratch(kernels::attention_scratch_floats(c.tk), std::numeric_limits<float>::quiet_NaN());
     for (const auto& [begin, end] : head_ranges) {
       AttentionArgs a;
       a.tq = c.tq, a.tk = c.tk, a.heads = c.heads, a.head_dim = c.head_dim;
-      a.q = q.data(), a.k = k_at(0), a.v = v_at(0);
+      a.q = q.data(), a.k = head.data(), a.v = head.data() + v_offset;
       a.ldq = ldq, a.ldk = ldk, a.ldv = ldv;
+      if (tk_head > 0) a.k_tail = tail.data(), a.v_tail = tail.data() + tail_v_offset, a.tk_head = tk_head;
       a.mask = mask.empty() ? nullptr : mask.data();
       a.mask_per_query = c.mask == MaskKind::per_query;
       a.scale = 1.0f / std::sqrt(float(c.head_dim));
@@ -172,6 +188,22 @@ TEST_P(AttentionTest, HeadRangesGiveSameBytes) {
     for (int64_t h = c.heads; h-- > 0;) each.push_back({h, h + 1});
     const std::vector<float> per_head = p.run(table(), each);
     ASSERT_EQ(std::memcmp(per_head.data(), whole.data(), whole.size() * sizeof(float)), 0) << "one call per head";
+  }
+}
+
+// Keys and values given in two parts (the action step's 120 cached video keys and its 32 action keys) give the
+// bytes of the concatenated call, wherever the parts meet.
+TEST_P(AttentionTest, TwoPartKeysGiveSameBytes) {
+  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  for (const AttnCase& c : kCases) {
+    if (c.tk < 2) continue;
+    SCOPED_TRACE(describe(c));
+    const AttnProblem p(c, 9);
+    const std::vector<float> whole = p.run(table(), {{0, c.heads}});
+    for (int64_t tk_head : {int64_t(1), c.tk / 2, c.tk - 1, c.tk == 152 ? int64_t(120) : c.tk - 1}) {
+      const std::vector<float> parts = p.run(table(), {{0, c.heads}}, tk_head);
+      ASSERT_EQ(std::memcmp(parts.data(), whole.data(), whole.size() * sizeof(float)), 0) << "keys split at " << tk_head;
+    }
   }
 }
 
