@@ -211,9 +211,12 @@ struct FdGuard {
 void SafetensorsFile::prefault() const {
   auto* begin = static_cast<char*>(const_cast<void*>(mapping_.get()));
   // MADV_POPULATE_READ (Linux 5.14) faults the range in one call and reports a read error as EIO/EFAULT
-  // rather than a SIGBUS; older kernels (EINVAL) get one read per page.
-  if (::madvise(begin, size_t(file_size_), MADV_POPULATE_READ) == 0) return;
-  if (errno != EINVAL) fail(path_.string(), ": cannot read the file into memory: ", errno_text(errno));
+  // rather than a SIGBUS; older kernels (EINVAL) fault it in through the reads below.
+  if (::madvise(begin, size_t(file_size_), MADV_POPULATE_READ) != 0 && errno != EINVAL)
+    fail(path_.string(), ": cannot read the file into memory: ", errno_text(errno));
+  // Then one read per page, even of a populated range: on this host (a Firecracker VM) the first access to
+  // each page still cost about 1 us after MADV_POPULATE_READ. A base bundle's first call took 1.5-1.9 s
+  // instead of 0.71-0.78 s without these reads (warm: 0.62-0.71 s); they add about 1.5 s to a 4 GB load.
   const long page = ::sysconf(_SC_PAGESIZE);
   volatile const char* bytes = begin;
   char sum = 0;
