@@ -93,9 +93,8 @@ struct Plan::Step {
   };
   std::vector<Segment> segments;
   // An Attention over keys and values in two parts (see joint_parts): in[1] and in[2] are their first
-  // parts, of tk_head rows; tail their second parts.
+  // parts, tail their second parts.
   std::vector<Operand> tail;
-  int64_t tk_head = 0;
   std::vector<int64_t> stride_a, stride_b;  // broadcasting binary ops: input strides per output dim
 };
 
@@ -346,7 +345,7 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
       const bool part = !joint[i].empty() && (j == 1 || j == 2);
       const Node* concat = part ? &nodes[size_t(joint[i][j - 1])] : nullptr;
       s.in.push_back(operand(concat ? concat->inputs[0] : n.inputs[j], gemm && j == 1));
-      if (concat) s.tail.push_back(operand(concat->inputs[1], false)), s.tk_head = g.value(concat->inputs[0]).shape[0];
+      if (concat) s.tail.push_back(operand(concat->inputs[1], false));
     }
     if (direct[i].empty()) {
       s.out = operand(n.output, false);
@@ -445,7 +444,7 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         a.tq = s.in[0].shape[0], a.tk = s.in[1].shape[0] + (s.tail.empty() ? 0 : s.tail[0].shape[0]);
         a.heads = int64_t(s.attrs.scalar("heads")), a.head_dim = int64_t(s.attrs.scalar("head_dim"));
         a.q = read(arena, s.in[0]), a.k = read(arena, s.in[1]), a.v = read(arena, s.in[2]);
-        if (!s.tail.empty()) a.k_tail = read(arena, s.tail[0]), a.v_tail = read(arena, s.tail[1]), a.tk_head = s.tk_head;
+        if (!s.tail.empty()) a.k_tail = read(arena, s.tail[0]), a.v_tail = read(arena, s.tail[1]), a.tk_head = s.in[1].shape[0];
         a.ldq = a.ldk = a.ldv = a.ldo = a.heads * a.head_dim;
         if (s.in.size() == 4) {
           a.mask = read<uint8_t>(arena, s.in[3]);
