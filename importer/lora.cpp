@@ -90,74 +90,6 @@ void reject_pattern(const json& j, const std::string& label, const std::string& 
          " (export the adapter with one ", what == "ranks" ? "r" : "lora_alpha", " for all modules)");
 }
 
-AdapterConfig parse_config_impl(const std::string& text, const std::string& label) {
-  json j;
-  j = with_context(label, [&] { return parse_strict_json(text, "field"); });
-  if (!j.is_object()) fail(label, ": expected a JSON object, got ", shown(j));
-  auto get = [&](const std::string& key) -> const json& {
-    if (!j.contains(key)) fail(label, ": ", key, ": missing");
-    return j.at(key);
-  };
-  auto present = [&](const std::string& key) { return j.contains(key) && !j.at(key).is_null(); };
-
-  AdapterConfig c;
-
-  const json& type = get("peft_type");
-  if (!type.is_string()) fail(label, ": peft_type: expected a string, got ", shown(type));
-  if (type.get<std::string>() != "LORA")
-    fail(label, ": peft_type: expected \"LORA\" (only LoRA adapters are supported), got ", shown(type));
-  c.peft_type = "LORA";
-
-  const json& r = get("r");
-  const bool r_ok = r.is_number_integer() &&
-                    !(r.is_number_unsigned() && r.get<uint64_t>() > uint64_t(std::numeric_limits<int64_t>::max())) &&
-                    r.get<int64_t>() > 0;
-  if (!r_ok) fail(label, ": r: expected a positive integer, got ", shown(r));
-  c.r = r.get<int64_t>();
-
-  const json& alpha = get("lora_alpha");
-  if (!alpha.is_number() || !std::isfinite(alpha.get<double>()) || alpha.get<double>() <= 0)
-    fail(label, ": lora_alpha: expected a positive number, got ", shown(alpha));
-  c.lora_alpha = alpha.get<double>();
-
-  if (present("use_rslora")) {
-    const json& v = j.at("use_rslora");
-    if (!v.is_boolean()) fail(label, ": use_rslora: expected true or false, got ", shown(v));
-    c.use_rslora = v.get<bool>();
-  }
-  if (present("use_dora")) {
-    const json& v = j.at("use_dora");
-    if (!v.is_boolean()) fail(label, ": use_dora: expected true or false, got ", shown(v));
-    if (v.get<bool>()) fail(label, ": use_dora: DoRA adapters are not supported (expected false)");
-  }
-
-  const json& targets = get("target_modules");
-  if (targets.is_string()) {
-    const std::string pattern = targets.get<std::string>();
-    if (pattern.empty()) fail(label, ": target_modules: expected a non-empty string, got \"\"");
-    c.target_modules_is_regex = true;
-    if (pattern != "all-linear") {
-      check_pattern_size(pattern, label);
-      try {
-        c.target_regex = std::make_shared<const std::regex>(compile_target_regex(pattern));
-      } catch (const std::regex_error& e) {
-        fail(label, ": target_modules: invalid regular expression ", shown(targets), ": ", e.what());
-      }
-    }
-    c.target_modules = {pattern};
-  } else if (targets.is_array()) {
-    c.target_modules = string_list(targets, label, "target_modules");
-  } else {
-    fail(label, ": target_modules: expected a list of strings or a string, got ", shown(targets));
-  }
-
-  if (present("modules_to_save")) c.modules_to_save = string_list(j.at("modules_to_save"), label, "modules_to_save");
-
-  reject_pattern(j, label, "rank_pattern", "ranks");
-  reject_pattern(j, label, "alpha_pattern", "alphas");
-  return c;
-}
-
 // PEFT's list semantics: an entry matches a module path equal to it or ending with "." + entry.
 bool suffix_match(const std::string& path, const std::string& entry) {
   return path == entry || ends_with(path, "." + entry);
@@ -240,8 +172,72 @@ bool is_scalar(const Shape& shape) { return shape.empty() || (shape.size() == 1 
 
 }  // namespace
 
-AdapterConfig parse_adapter_config(const std::string& json_text, const std::string& label) {
-  return parse_config_impl(json_text, label);
+AdapterConfig parse_adapter_config(const std::string& text, const std::string& label) {
+  json j;
+  j = with_context(label, [&] { return parse_strict_json(text, "field"); });
+  if (!j.is_object()) fail(label, ": expected a JSON object, got ", shown(j));
+  auto get = [&](const std::string& key) -> const json& {
+    if (!j.contains(key)) fail(label, ": ", key, ": missing");
+    return j.at(key);
+  };
+  auto present = [&](const std::string& key) { return j.contains(key) && !j.at(key).is_null(); };
+
+  AdapterConfig c;
+
+  const json& type = get("peft_type");
+  if (!type.is_string()) fail(label, ": peft_type: expected a string, got ", shown(type));
+  if (type.get<std::string>() != "LORA")
+    fail(label, ": peft_type: expected \"LORA\" (only LoRA adapters are supported), got ", shown(type));
+  c.peft_type = "LORA";
+
+  const json& r = get("r");
+  const bool r_ok = r.is_number_integer() &&
+                    !(r.is_number_unsigned() && r.get<uint64_t>() > uint64_t(std::numeric_limits<int64_t>::max())) &&
+                    r.get<int64_t>() > 0;
+  if (!r_ok) fail(label, ": r: expected a positive integer, got ", shown(r));
+  c.r = r.get<int64_t>();
+
+  const json& alpha = get("lora_alpha");
+  if (!alpha.is_number() || !std::isfinite(alpha.get<double>()) || alpha.get<double>() <= 0)
+    fail(label, ": lora_alpha: expected a positive number, got ", shown(alpha));
+  c.lora_alpha = alpha.get<double>();
+
+  if (present("use_rslora")) {
+    const json& v = j.at("use_rslora");
+    if (!v.is_boolean()) fail(label, ": use_rslora: expected true or false, got ", shown(v));
+    c.use_rslora = v.get<bool>();
+  }
+  if (present("use_dora")) {
+    const json& v = j.at("use_dora");
+    if (!v.is_boolean()) fail(label, ": use_dora: expected true or false, got ", shown(v));
+    if (v.get<bool>()) fail(label, ": use_dora: DoRA adapters are not supported (expected false)");
+  }
+
+  const json& targets = get("target_modules");
+  if (targets.is_string()) {
+    const std::string pattern = targets.get<std::string>();
+    if (pattern.empty()) fail(label, ": target_modules: expected a non-empty string, got \"\"");
+    c.target_modules_is_regex = true;
+    if (pattern != "all-linear") {
+      check_pattern_size(pattern, label);
+      try {
+        c.target_regex = std::make_shared<const std::regex>(compile_target_regex(pattern));
+      } catch (const std::regex_error& e) {
+        fail(label, ": target_modules: invalid regular expression ", shown(targets), ": ", e.what());
+      }
+    }
+    c.target_modules = {pattern};
+  } else if (targets.is_array()) {
+    c.target_modules = string_list(targets, label, "target_modules");
+  } else {
+    fail(label, ": target_modules: expected a list of strings or a string, got ", shown(targets));
+  }
+
+  if (present("modules_to_save")) c.modules_to_save = string_list(j.at("modules_to_save"), label, "modules_to_save");
+
+  reject_pattern(j, label, "rank_pattern", "ranks");
+  reject_pattern(j, label, "alpha_pattern", "alphas");
+  return c;
 }
 
 Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTargets& targets,
@@ -253,7 +249,7 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
   const std::string where = model_path.string();
 
   std::optional<AdapterConfig> config;
-  if (fs::exists(config_path)) config = parse_config_impl(read_text(config_path), config_label);
+  if (fs::exists(config_path)) config = parse_adapter_config(read_text(config_path), config_label);
   if (!fs::exists(model_path)) fail(where, ": missing (the adapter's weights)");
   const SafetensorsFile file = SafetensorsFile::open(model_path);
   if (file.entries().empty()) fail(where, ": holds no tensors");
