@@ -2,10 +2,12 @@
 // by the executor on every ISA this host has, against the reference executor on the same graph.
 #include "engine/plan.h"
 
+#include <sys/mman.h>
 #include <unistd.h>
 
 #include <cstddef>
-#include <fstream>
+#include <cstdint>
+#include <vector>
 
 #include "engine/arena.h"
 #include "engine/reference_executor.h"
@@ -197,21 +199,25 @@ INSTANTIATE_TEST_SUITE_P(All, PlanTest, ::testing::ValuesIn(cases()), [](const :
   return info.param.preset + "_" + std::string(kernels::isa_name(info.param.isa)) + "_" + std::string(dtype_name(info.param.dtype));
 });
 
-// Resident pages of this process, from /proc/self/statm, in bytes.
-size_t resident_bytes() {
-  std::ifstream statm("/proc/self/statm");
-  size_t size = 0, resident = 0;
-  statm >> size >> resident;
-  return resident * size_t(::sysconf(_SC_PAGESIZE));
+// Pages of [p, p + bytes) that are not resident, from mincore: the arena's own pages, so the count does not
+// depend on what earlier tests in the same process freed (freed memory may be reused already resident).
+size_t missing_pages(const void* p, size_t bytes) {
+  const uintptr_t page = uintptr_t(::sysconf(_SC_PAGESIZE));
+  const uintptr_t begin = reinterpret_cast<uintptr_t>(p) / page * page;
+  const size_t pages = (reinterpret_cast<uintptr_t>(p) + bytes - begin + page - 1) / page;
+  std::vector<unsigned char> resident(pages);
+  if (::mincore(reinterpret_cast<void*>(begin), pages * page, resident.data()) != 0) return pages;
+  size_t missing = 0;
+  for (unsigned char r : resident) missing += (r & 1) == 0;
+  return missing;
 }
 
 // A session reserves its arenas when created; Arena::reserve touches the memory then, so a first run does
 // not page-fault hundreds of MB of arena (base: 184 MB for the prologue).
 TEST(ArenaTest, ReserveTouchesTheMemory) {
-  const size_t before = resident_bytes();
   Arena arena(64 << 20, 1 << 20);
-  const size_t after = resident_bytes();
-  EXPECT_GE(after - before, size_t(64 + 4 - 2) << 20) << "the 64 MB arena and 4 MB of scratch are resident";
+  EXPECT_EQ(missing_pages(arena.data(), 64 << 20), 0u) << "of the 64 MB arena";
+  EXPECT_EQ(missing_pages(arena.scratch(), 4 << 20), 0u) << "of the 4 MB of scratch";
   EXPECT_EQ(std::to_integer<int>(arena.data()[(64 << 20) - 1]), 0);
 }
 
