@@ -1,7 +1,7 @@
 // GEMM benchmarks: the engine's kernels ("ours") against the installed peers at the DiT's projection shapes.
 //
 //   gemm/m:M/k:K/n:N/dtype:D/threads:T/impl:I       weights warm (one packed copy, reused every call)
-//   gemm_cold/m:32/k:1024/n:3072/dtype:D/threads:T/impl:I   ~512 MiB of weight copies cycled: each call reads DRAM
+//   gemm_cold/m:32/k:K/n:N/dtype:D/threads:T/impl:I  ~512 MiB of weight copies cycled: each call reads DRAM
 //   probe/clock, probe/fma_f32, probe/dpbf16        the single-core clock and FMA / vdpbf16ps rates
 //
 // Counters: gflops (2 m n k per call), err (worst sampled relative error vs a double dot product), and for the
@@ -169,7 +169,7 @@ void register_all() {
           for (const std::string& impl : dtype == Dtype::f32 ? f32_impls : bf16_impls)
             register_case({"gemm", m, k, n, dtype, threads, impl});
 
-  // Cold weights: M = 32, 1024 -> 3072, ~512 MiB of copies cycled so that every call streams its weight from DRAM.
+  // Cold weights: M = 32 at every shape, ~512 MiB of copies cycled so that every call streams its weight from DRAM.
   for (Dtype dtype : {Dtype::f32, Dtype::bf16})
     for (int threads : {1, 2})
       for (const std::string& impl : {std::string("ours"), std::string("onednn")}) {
@@ -179,9 +179,11 @@ void register_all() {
 #ifndef WAM_BENCH_ONEDNN
         if (impl == "onednn") continue;
 #endif
-        const int64_t bytes = 3072 * 1024 * (dtype == Dtype::f32 ? 4 : 2);
-        const int copies = int((512ll << 20) / bytes);
-        register_case({"gemm_cold", 32, 1024, 3072, dtype, threads, impl, copies});
+        for (auto [k, n] : shapes) {
+          const int64_t bytes = k * n * (dtype == Dtype::f32 ? 4 : 2);
+          const int copies = int((512ll << 20) / bytes);
+          register_case({"gemm_cold", 32, k, n, dtype, threads, impl, copies});
+        }
       }
 
   benchmark::RegisterBenchmark("probe/clock", [](benchmark::State& s) {
