@@ -15,19 +15,17 @@
 //
 // Loop nest, prefetch and determinism as in f32_gemm_8x32__avx512: each tile runs over all k pairs with its
 // accumulators in registers, the first tile of a panel pair bringing the weights in (prefetching kPrefetchLines
-// pairs ahead) and the others reading them from L2. Every output element is the same FMA chain over
+// pairs ahead) and the others reading them from L2 and prefetching the next pair (kernels/prefetch.h). Every output element is the same FMA chain over
 // k = 0, 1, ... whatever the column range or row split. (Against the former k chunks of 256 pairs this loop
 // measured 0.92-1.04x on Zen 5 with --isa avx512: the kernel is bound by its 32 FMAs per pair, not by loads.)
 #include <immintrin.h>
 
-#include <algorithm>
-#include <array>
 #include <cstdint>
-#include <utility>
 
 #include "kernels/a_block.h"
 #include "kernels/avx512/bf16_gemm.h"
 #include "kernels/avx512/epilogue.h"
+#include "kernels/prefetch.h"
 
 namespace wam::kernels::avx512 {
 namespace {
@@ -59,10 +57,11 @@ void round_rows(const float* a, int64_t lda, int64_t rows, int64_t k, int64_t st
 }
 
 // One tile: MR rows of rounded A (a, row stride lda floats) times NP panels of the weight (w, panel stride wps
-// uint16) over all `pairs`, then the epilogue and the store. With PF, prefetches one line per panel per pair,
-// kPrefetchLines pairs ahead (past a panel's end that is the next panel's start; past the weight's end harmless).
-template <int MR, int NP, bool PF>
-void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const Out& out) {
+// uint16) over all `pairs`, then the epilogue and the store. kAhead prefetches kPrefetchLines pairs ahead (past
+// a panel's end that is the next panel's start; past the weight's end harmless), kNext* the next pair.
+template <int MR, int NP, Prefetch PF>
+void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const char* next,
+          int64_t next_step, const Out& out) {
   __m512 acc[MR][NP];
   for (int r = 0; r < MR; ++r)
     for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_setzero_ps();
@@ -71,9 +70,10 @@ void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t p
   const __m512i high = _mm512_set1_epi32(static_cast<int>(0xffff0000u));
 #pragma GCC unroll 2
   for (int64_t kk = 0; kk < pairs; ++kk) {
-    if constexpr (PF)
+    if constexpr (PF == kAhead)
       for (int p = 0; p < NP; ++p)
         _mm_prefetch(reinterpret_cast<const char*>(w + p * wps + (kk + kPrefetchLines) * 2 * kPanel), _MM_HINT_T0);
+    prefetch_next<PF>(next, kk, next_step);
     __m512 even[NP], odd[NP];
     for (int p = 0; p < NP; ++p) {  // (kAll: the plain shift trips GCC 12's false -Wmaybe-uninitialized)
       const __m512i pairs_p = _mm512_loadu_si512(w + p * wps + kk * 2 * kPanel);
@@ -90,18 +90,11 @@ void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t p
   store_tile<MR, NP>(out, acc);
 }
 
-using TileFn = void (*)(const float*, int64_t, const uint16_t*, int64_t, int64_t, const Out&);
-
-template <int NP, bool PF, int... R>
-constexpr auto row_table(std::integer_sequence<int, R...>) {
-  return std::array<TileFn, sizeof...(R)>{&tile<R + 1, NP, PF>...};
-}
-
-// kTiles[np - 1][pf][mr - 1]
-const std::array<std::array<std::array<TileFn, kMr>, 2>, 2> kTiles = {{
-    {row_table<1, false>(std::make_integer_sequence<int, kMr>{}), row_table<1, true>(std::make_integer_sequence<int, kMr>{})},
-    {row_table<2, false>(std::make_integer_sequence<int, kMr>{}), row_table<2, true>(std::make_integer_sequence<int, kMr>{})},
-}};
+template <int MR, int NP, Prefetch PF>
+struct Tile {
+  static constexpr auto fn = &tile<MR, NP, PF>;
+};
+constexpr auto kTiles = tile_table<Tile, kMr>();  // [np - 1][prefetch][mr - 1]
 
 }  // namespace
 
@@ -122,11 +115,13 @@ void bf16_gemm_8x32(const GemmArgs& g) {
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += 32) {
       const int np = g.n_end - n0 > 16 ? 2 : 1;
       const uint16_t* wg = w + (n0 / kPanel) * wps;
+      const NextPair next(wg, wps * int64_t(sizeof(uint16_t)), next_pair_panels(n0, g.n_end), tiles, pairs);
       for (int64_t ti = 0; ti < tiles; ++ti) {
         const int64_t r0 = ti * mb / tiles;
         const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
         const Out out{&g, m0 + r0, n0};
-        kTiles[np - 1][ti == 0][mr - 1](abuf + r0 * stride, stride, wg, wps, pairs, out);
+        kTiles[np - 1][next.mode(ti)][mr - 1](abuf + r0 * stride, stride, wg, wps, pairs, next.start(ti), next.step,
+                                              out);
       }
     }
   }

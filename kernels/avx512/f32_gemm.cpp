@@ -11,8 +11,8 @@
 // tiles of at most 8 rows (rows split evenly), each over its chunk with its accumulators in registers.
 // - Up to 64 rows (the action tokens), or k <= 1024: one chunk, the whole k. The pair's weights (k x 128 B,
 //   128-512 KiB at the DiT's k) come from L2 for every tile but the first, which brings them from L3 or DRAM
-//   and prefetches kPrefetchLines k steps ahead in each panel. This replaced k chunks of 256 kept in L1 on
-//   Zen 5: 5-21% faster at M <= 64.
+//   and prefetches kPrefetchLines k steps ahead in each panel; the later tiles prefetch the next pair into L2
+//   (kernels/prefetch.h). This replaced k chunks of 256 kept in L1 on Zen 5: 5-21% faster at M <= 64.
 // - Past 64 rows and k = 1024 (the prefix's 3072- and 4096-wide inputs): chunks of kKc = 512, so the block's
 //   A chunk (128 x 2 KiB) stays in L2 across all the pairs, where a whole-k block of A (64 x 12-16 KiB) was
 //   brought from L3 again for every pair. The accumulators are parked in the per-thread scratch between chunks
@@ -27,13 +27,12 @@
 #include <immintrin.h>
 
 #include <algorithm>
-#include <array>
 #include <cstdint>
-#include <utility>
 
 #include "kernels/a_block.h"
 #include "kernels/avx512/epilogue.h"
 #include "kernels/avx512/f32_gemm.h"
+#include "kernels/prefetch.h"
 
 namespace wam::kernels::avx512 {
 namespace {
@@ -44,12 +43,12 @@ constexpr int64_t kKc = 512;            // k steps per chunk past 64 rows and k 
 
 // One tile: MR rows of A (from a, row stride lda) times NP panels of the weight (w, panel stride wps floats)
 // over k steps. Starts from zero, or from the accumulators parked at park_in ([MR][32]); ends parked at
-// park_out, or, when that is null (the last chunk), with the epilogue and the store. With PF, prefetches one
-// line per panel per k step, kPrefetchLines steps ahead (past a panel's end that is the next panel's start, the
-// next pair's for the second panel; prefetches past the weight's end are harmless).
-template <int MR, int NP, bool PF>
-void tile(const float* a, int64_t lda, const float* w, int64_t wps, int64_t k, const float* park_in, float* park_out,
-          const Out& out) {
+// park_out, or, when that is null (the last chunk), with the epilogue and the store. kAhead prefetches one line
+// per panel per k step, kPrefetchLines steps ahead (past a panel's end that is the next panel's start, the next
+// pair's for the second panel; prefetches past the weight's end are harmless); kNext* the next pair.
+template <int MR, int NP, Prefetch PF>
+void tile(const float* a, int64_t lda, const float* w, int64_t wps, int64_t k, const char* next, int64_t next_step,
+          const float* park_in, float* park_out, const Out& out) {
   __m512 acc[MR][NP];
   for (int r = 0; r < MR; ++r)
     for (int p = 0; p < NP; ++p)
@@ -58,9 +57,10 @@ void tile(const float* a, int64_t lda, const float* w, int64_t wps, int64_t k, c
   for (int r = 0; r < MR; ++r) ar[r] = a + r * lda;
 #pragma GCC unroll 4
   for (int64_t kk = 0; kk < k; ++kk) {
-    if constexpr (PF)
+    if constexpr (PF == kAhead)
       for (int p = 0; p < NP; ++p)
         _mm_prefetch(reinterpret_cast<const char*>(w + p * wps + (kk + kPrefetchLines) * kPanel), _MM_HINT_T0);
+    prefetch_next<PF>(next, kk, next_step);
     __m512 b[NP];
     for (int p = 0; p < NP; ++p) b[p] = _mm512_loadu_ps(w + p * wps + kk * kPanel);
     for (int r = 0; r < MR; ++r) {
@@ -73,18 +73,11 @@ void tile(const float* a, int64_t lda, const float* w, int64_t wps, int64_t k, c
     for (int p = 0; p < NP; ++p) _mm512_storeu_ps(park_out + r * 32 + 16 * p, acc[r][p]);
 }
 
-using TileFn = void (*)(const float*, int64_t, const float*, int64_t, int64_t, const float*, float*, const Out&);
-
-template <int NP, bool PF, int... R>
-constexpr auto row_table(std::integer_sequence<int, R...>) {
-  return std::array<TileFn, sizeof...(R)>{&tile<R + 1, NP, PF>...};
-}
-
-// kTiles[np - 1][pf][mr - 1]
-const std::array<std::array<std::array<TileFn, kMr>, 2>, 2> kTiles = {{
-    {row_table<1, false>(std::make_integer_sequence<int, kMr>{}), row_table<1, true>(std::make_integer_sequence<int, kMr>{})},
-    {row_table<2, false>(std::make_integer_sequence<int, kMr>{}), row_table<2, true>(std::make_integer_sequence<int, kMr>{})},
-}};
+template <int MR, int NP, Prefetch PF>
+struct Tile {
+  static constexpr auto fn = &tile<MR, NP, PF>;
+};
+constexpr auto kTiles = tile_table<Tile, kMr>();  // [np - 1][prefetch][mr - 1]
 
 }  // namespace
 
@@ -109,12 +102,16 @@ void f32_gemm_8x32(const GemmArgs& g) {
         const int64_t n0 = g.n_begin + 32 * pi;
         const int np = g.n_end - n0 > 16 ? 2 : 1;
         const float* wg = w + (n0 / kPanel) * wps + k0 * kPanel;
+        // The next pair is prefetched in whole-k runs only (in chunks its panels are not contiguous).
+        const NextPair next(wg, wps * int64_t(sizeof(float)), chunks == 1 ? next_pair_panels(n0, g.n_end) : 0, tiles,
+                            kn);
         for (int64_t ti = 0; ti < tiles; ++ti) {
           const int64_t r0 = ti * mb / tiles;
           const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
           float* pk = park ? park + (pi * mb + r0) * 32 : nullptr;
-          kTiles[np - 1][ti == 0][mr - 1](g.a + (m0 + r0) * g.lda + k0, g.lda, wg, wps, kn, ci > 0 ? pk : nullptr,
-                                          ci + 1 < chunks ? pk : nullptr, Out{&g, m0 + r0, n0});
+          kTiles[np - 1][next.mode(ti)][mr - 1](g.a + (m0 + r0) * g.lda + k0, g.lda, wg, wps, kn, next.start(ti),
+                                                next.step, ci > 0 ? pk : nullptr, ci + 1 < chunks ? pk : nullptr,
+                                                Out{&g, m0 + r0, n0});
         }
       }
     }

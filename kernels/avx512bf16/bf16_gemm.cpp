@@ -14,20 +14,18 @@
 // action tokens, so each weight panel is streamed from memory exactly once per call) -> panel pairs of
 // [n_begin, n_end) -> tiles of at most 8 rows (rows split evenly), each over all k pairs with its accumulators
 // in registers. Every tile but the first reads the pair's weights (k/2 x 128 B) from L2; the first prefetches
-// kPrefetchLines pairs ahead in each panel. (Chunks of 256 pairs kept in L1, accumulators parked between them,
-// ran 6-25% slower on Zen 5.) Every output element is one chain of vdpbf16ps over pairs 0, 1, ... in order,
-// whatever the column range or row split.
+// kPrefetchLines pairs ahead in each panel, the later ones the next pair (kernels/prefetch.h). (Chunks of 256
+// pairs kept in L1, accumulators parked between them, ran 6-25% slower on Zen 5.) Every output element is one
+// chain of vdpbf16ps over pairs 0, 1, ... in order, whatever the column range or row split.
 #include <immintrin.h>
 
-#include <algorithm>
-#include <array>
 #include <cstdint>
-#include <utility>
 
 #include "kernels/a_block.h"
 #include "kernels/avx512/epilogue.h"
 #include "kernels/avx512bf16/bf16_gemm.h"
 #include "kernels/avx512bf16/bf16_rows.h"
+#include "kernels/prefetch.h"
 
 namespace wam::kernels::avx512bf16 {
 namespace {
@@ -42,10 +40,11 @@ constexpr int64_t kPrefetchLines = 64;  // the first tile's weight prefetch dist
 inline __m512bh as_bh(__m512i v) { return (__m512bh)v; }
 
 // One tile: MR rows of bf16 A pairs (a, row stride lda pairs) times NP panels of the weight (w, panel stride
-// wps uint16) over all `pairs`, then the epilogue and the store. With PF, prefetches one line per panel per pair,
-// kPrefetchLines pairs ahead (past a panel's end that is the next panel's start; past the weight's end harmless).
-template <int MR, int NP, bool PF>
-void tile(const uint32_t* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const Out& out) {
+// wps uint16) over all `pairs`, then the epilogue and the store. kAhead prefetches kPrefetchLines pairs ahead
+// (past a panel's end that is the next panel's start; past the weight's end harmless).
+template <int MR, int NP, Prefetch PF>
+void tile(const uint32_t* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const char* next,
+          int64_t next_step, const Out& out) {
   __m512 acc[MR][NP];
   for (int r = 0; r < MR; ++r)
     for (int p = 0; p < NP; ++p) acc[r][p] = _mm512_setzero_ps();
@@ -53,9 +52,10 @@ void tile(const uint32_t* a, int64_t lda, const uint16_t* w, int64_t wps, int64_
   for (int r = 0; r < MR; ++r) ar[r] = a + r * lda;
 #pragma GCC unroll 4
   for (int64_t kk = 0; kk < pairs; ++kk) {
-    if constexpr (PF)
+    if constexpr (PF == kAhead)
       for (int p = 0; p < NP; ++p)
         _mm_prefetch(reinterpret_cast<const char*>(w + p * wps + (kk + kPrefetchLines) * 2 * kPanel), _MM_HINT_T0);
+    prefetch_next<PF>(next, kk, next_step);
     __m512bh b[NP];
     for (int p = 0; p < NP; ++p) b[p] = as_bh(_mm512_loadu_si512(w + p * wps + kk * 2 * kPanel));
     for (int r = 0; r < MR; ++r) {
@@ -66,18 +66,11 @@ void tile(const uint32_t* a, int64_t lda, const uint16_t* w, int64_t wps, int64_
   store_tile<MR, NP>(out, acc);
 }
 
-using TileFn = void (*)(const uint32_t*, int64_t, const uint16_t*, int64_t, int64_t, const Out&);
-
-template <int NP, bool PF, int... R>
-constexpr auto row_table(std::integer_sequence<int, R...>) {
-  return std::array<TileFn, sizeof...(R)>{&tile<R + 1, NP, PF>...};
-}
-
-// kTiles[np - 1][pf][mr - 1]
-const std::array<std::array<std::array<TileFn, kMr>, 2>, 2> kTiles = {{
-    {row_table<1, false>(std::make_integer_sequence<int, kMr>{}), row_table<1, true>(std::make_integer_sequence<int, kMr>{})},
-    {row_table<2, false>(std::make_integer_sequence<int, kMr>{}), row_table<2, true>(std::make_integer_sequence<int, kMr>{})},
-}};
+template <int MR, int NP, Prefetch PF>
+struct Tile {
+  static constexpr auto fn = &tile<MR, NP, PF>;
+};
+constexpr auto kTiles = tile_table<Tile, kMr>();  // [np - 1][prefetch][mr - 1]
 
 }  // namespace
 
@@ -98,11 +91,13 @@ void bf16_gemm_8x32(const GemmArgs& g) {
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += 32) {
       const int np = g.n_end - n0 > 16 ? 2 : 1;
       const uint16_t* wg = w + (n0 / kPanel) * wps;
+      const NextPair next(wg, wps * int64_t(sizeof(uint16_t)), next_pair_panels(n0, g.n_end), tiles, pairs);
       for (int64_t ti = 0; ti < tiles; ++ti) {
         const int64_t r0 = ti * mb / tiles;
         const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
         const Out out{&g, m0 + r0, n0};
-        kTiles[np - 1][ti == 0][mr - 1](abuf + r0 * stride, stride, wg, wps, pairs, out);
+        kTiles[np - 1][next.mode(ti)][mr - 1](abuf + r0 * stride, stride, wg, wps, pairs, next.start(ti), next.step,
+                                              out);
       }
     }
   }
