@@ -15,8 +15,9 @@
 // once per chunk against 24 FMAs per pair for each of the block's tiles (6 tiles for M = 32). The DRAM stream
 // is the bf16 weight: half the bytes of the f32 kernel.
 //
-// Loop nest, prefetch and determinism as in f32_gemm_6x16__avx2: row blocks -> panels -> k chunks (widen, then
-// tiles of at most 6 rows, the first prefetching the next bf16 chunk). Each accumulator takes k, then k + 1
+// Loop nest and determinism as in f32_gemm_6x16__avx2: row blocks -> panels -> k chunks (widen, then tiles of
+// at most 6 rows, the first prefetching the next bf16 chunk: shared over all the tiles, as the f32 kernel
+// does, it measured no faster, with cold weights or on base). Each accumulator takes k, then k + 1
 // (the portable kernel's order, with the same exact products: its results bit for bit), parked exactly between
 // chunks: every output element is the same FMA chain over k = 0, 1, ... whatever the column range, chunking or
 // row split.

@@ -7,7 +7,7 @@
 // Loop nest and determinism as in the avx512 kernel: row blocks of at most kMc rows (all of M for the DiT's
 // action tokens, so each panel is streamed once per call) -> panels of [n_begin, n_end) -> k chunks of kKc ->
 // tiles of at most 6 rows (rows split evenly). A chunk of one panel (kKc x 64 B = 16 KiB) stays in L1 while
-// every tile of the block passes over it, and the first tile prefetches the next chunk. Accumulators are
+// every tile of the block passes over it, and the tiles prefetch the next chunk in equal shares. Accumulators are
 // parked in a stack buffer between chunks and reloaded exactly, so every output is the same FMA chain over
 // k = 0..k-1 whatever the column range.
 #include <immintrin.h>
@@ -29,10 +29,10 @@ constexpr int64_t kMc = 120;   // rows per row block at most (parked: kMc x 16 f
 
 // One k chunk of one tile: MR rows of A (from a, row stride lda, k steps [0, kc)) times one panel w. Starts
 // from zero (first) or from the accumulators parked in park ([MR][16]); parks them again unless out is given,
-// in which case the tile is finished and stored. With PF, prefetches one line of pf per k step.
+// in which case the tile is finished and stored. With PF, prefetches pf + pf_step kk bytes per k step.
 template <int MR, bool PF>
 void tile(const float* a, int64_t lda, const float* w, int64_t kc, float* park, bool first, const Out* out,
-          const float* pf) {
+          const char* pf, int64_t pf_step) {
   __m256 acc[MR][2];
   for (int r = 0; r < MR; ++r)
     for (int h = 0; h < 2; ++h) acc[r][h] = _mm256_setzero_ps();
@@ -43,7 +43,7 @@ void tile(const float* a, int64_t lda, const float* w, int64_t kc, float* park, 
   for (int r = 0; r < MR; ++r) ar[r] = a + r * lda;
 #pragma GCC unroll 4
   for (int64_t kk = 0; kk < kc; ++kk) {
-    if constexpr (PF) _mm_prefetch(reinterpret_cast<const char*>(pf + kk * 16), _MM_HINT_T0);
+    if constexpr (PF) _mm_prefetch(pf + kk * pf_step, _MM_HINT_T0);
     const __m256 b0 = _mm256_loadu_ps(w + kk * 16);
     const __m256 b1 = _mm256_loadu_ps(w + kk * 16 + 8);
     for (int r = 0; r < MR; ++r) {
@@ -60,7 +60,8 @@ void tile(const float* a, int64_t lda, const float* w, int64_t kc, float* park, 
   }
 }
 
-using TileFn = void (*)(const float*, int64_t, const float*, int64_t, float*, bool, const Out*, const float*);
+using TileFn = void (*)(const float*, int64_t, const float*, int64_t, float*, bool, const Out*, const char*,
+                        int64_t);
 
 template <bool PF, int... R>
 constexpr auto row_table(std::integer_sequence<int, R...>) {
@@ -92,14 +93,19 @@ void f32_gemm_6x16(const GemmArgs& g) {
       for (int64_t ci = 0; ci < chunks; ++ci) {
         const int64_t k0 = ci * kKc, kc = std::min(kKc, g.k - k0);
         const bool first = ci == 0, last = ci + 1 == chunks;
-        // The chunk after this one in the loop order (the next panel's weights follow this panel's).
-        const float* pf = !last || n0 + kPanel < g.n_end ? wp + (k0 + kc) * kPanel : nullptr;
+        // The chunk after this one in the loop order (the next panel's weights follow this panel's), prefetched
+        // in equal shares by all the tiles so that memory streams while each of them computes (the first tile
+        // alone asked for the 16 KiB within its own 256 k steps, more than memory delivers in that time).
+        const char* pf = !last || n0 + kPanel < g.n_end ? reinterpret_cast<const char*>(wp + (k0 + kc) * kPanel)
+                                                        : nullptr;
+        const int64_t pf_share = (kKc * kPanel * int64_t(sizeof(float)) + tiles - 1) / tiles;
+        const int64_t pf_step = kc > 0 ? (pf_share + kc - 1) / kc : 0;
         for (int64_t ti = 0; ti < tiles; ++ti) {
           const int64_t r0 = ti * mb / tiles;
           const int mr = static_cast<int>((ti + 1) * mb / tiles - r0);
           const Out out{&g, m0 + r0, n0};
-          kTiles[pf && r0 == 0][mr - 1](g.a + (m0 + r0) * g.lda + k0, g.lda, wp + k0 * kPanel, kc, park + r0 * 16,
-                                        first, last ? &out : nullptr, pf);
+          kTiles[pf != nullptr][mr - 1](g.a + (m0 + r0) * g.lda + k0, g.lda, wp + k0 * kPanel, kc, park + r0 * 16,
+                                        first, last ? &out : nullptr, pf ? pf + ti * pf_share : nullptr, pf_step);
         }
       }
     }
