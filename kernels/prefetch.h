@@ -3,7 +3,10 @@
 // A panel pair's first tile brings the pair's weights in from memory, prefetching its own panels some k steps
 // ahead into L1; every later tile reads the pair from L2 and would leave memory idle, so each prefetches an
 // equal share of the next pair's weights into L2 instead. The next pair's first tile then finds its weights in
-// L2 rather than waiting on memory: at M = 32 with cold weights on Zen 5, 3-20% faster (docs/performance.md).
+// L2 rather than waiting on memory: at M = 32 with cold weights on Zen 5, 6-22% faster (docs/performance.md).
+// Not with fewer than two later tiles (M <= 16: one tile fetching a whole pair ran 2-11% slower with warm
+// weights), nor past kMaxPairBytes (two fp32 pairs at k = 3072 fill a 1 MiB L2 and evict the current pair:
+// 15-20% slower with warm weights).
 //
 // In an unnamed namespace, as kernels/avx512/epilogue.h: each kernel translation unit keeps its own copy.
 #pragma once
@@ -20,25 +23,27 @@
 namespace wam::kernels {
 namespace {
 
-// kAhead: the tile's own panels, some steps ahead (each kernel issues those); kNext1 / kNext2: one or two lines
-// of the next pair per k step, from NextPair::start.
-enum Prefetch { kNone, kAhead, kNext1, kNext2, kPrefetches };
+// kAhead: the tile's own panels, some steps ahead (each kernel issues those); kNext: one line of the next pair
+// per k step, from NextPair::start.
+enum Prefetch { kNone, kAhead, kNext, kPrefetches };
+
+constexpr int64_t kMaxPairBytes = 256 << 10;  // a quarter of Zen 5's L2 (fp32 up to k = 2048, bf16 to 4096)
 
 // The next panel pair's weights split over the later tiles of the current one.
 struct NextPair {
-  const char* weights = nullptr;  // the next pair's first byte; null when there is none or only one tile
+  const char* weights = nullptr;  // the next pair's first byte; null when it is not prefetched
   int64_t share = 0;              // bytes per later tile
-  int64_t step = 0;               // bytes per k step: at most 128, so one or two lines cover the share
+  int64_t step = 0;               // bytes per k step: at most 64, so one line per step covers the share
 
   // The current pair starts at `pair` (whole panels of panel_bytes, contiguous), has `tiles` tiles of `steps`
   // k steps each, and is followed by `panels` panels of the same range (0 past its end: no prefetch).
   NextPair(const void* pair, int64_t panel_bytes, int64_t panels, int64_t tiles, int64_t steps) {
-    if (panels <= 0 || tiles <= 1 || steps <= 0) return;
+    if (panels <= 0 || tiles < 3 || steps <= 0 || 2 * panel_bytes > kMaxPairBytes) return;
     weights = static_cast<const char*>(pair) + 2 * panel_bytes;
     share = panels * panel_bytes / (tiles - 1);
     step = (share + steps - 1) / steps;
   }
-  Prefetch mode(int64_t tile) const { return tile == 0 ? kAhead : !weights ? kNone : step > 64 ? kNext2 : kNext1; }
+  Prefetch mode(int64_t tile) const { return tile == 0 ? kAhead : weights ? kNext : kNone; }
   const char* start(int64_t tile) const { return tile > 0 && weights ? weights + (tile - 1) * share : nullptr; }
 };
 
@@ -47,11 +52,10 @@ inline int64_t next_pair_panels(int64_t n0, int64_t n_end) {
   return std::clamp<int64_t>((n_end - n0 - 32 + kPanel - 1) / kPanel, 0, 2);
 }
 
-// The kNext* prefetches of k step kk (a no-op for kNone and kAhead).
+// The kNext prefetch of k step kk (a no-op for kNone and kAhead).
 template <Prefetch PF>
 inline void prefetch_next(const char* next, int64_t kk, int64_t step) {
-  if constexpr (PF == kNext1 || PF == kNext2) _mm_prefetch(next + kk * step, _MM_HINT_T1);
-  if constexpr (PF == kNext2) _mm_prefetch(next + kk * step + 64, _MM_HINT_T1);
+  if constexpr (PF == kNext) _mm_prefetch(next + kk * step, _MM_HINT_T1);
 }
 
 // A kernel's table of tiles, kTiles[np - 1][prefetch][mr - 1] for NP = 1, 2 panels and MR = 1..max_rows, from

@@ -58,7 +58,7 @@ void round_rows(const float* a, int64_t lda, int64_t rows, int64_t k, int64_t st
 
 // One tile: MR rows of rounded A (a, row stride lda floats) times NP panels of the weight (w, panel stride wps
 // uint16) over all `pairs`, then the epilogue and the store. kAhead prefetches kPrefetchLines pairs ahead (past
-// a panel's end that is the next panel's start; past the weight's end harmless), kNext* the next pair.
+// a panel's end that is the next panel's start; past the weight's end harmless), kNext the next pair.
 template <int MR, int NP, Prefetch PF>
 void tile(const float* a, int64_t lda, const uint16_t* w, int64_t wps, int64_t pairs, const char* next,
           int64_t next_step, const Out& out) {

@@ -45,7 +45,7 @@ constexpr int64_t kKc = 512;            // k steps per chunk past 64 rows and k 
 // over k steps. Starts from zero, or from the accumulators parked at park_in ([MR][32]); ends parked at
 // park_out, or, when that is null (the last chunk), with the epilogue and the store. kAhead prefetches one line
 // per panel per k step, kPrefetchLines steps ahead (past a panel's end that is the next panel's start, the next
-// pair's for the second panel; prefetches past the weight's end are harmless); kNext* the next pair.
+// pair's for the second panel; prefetches past the weight's end are harmless); kNext the next pair.
 template <int MR, int NP, Prefetch PF>
 void tile(const float* a, int64_t lda, const float* w, int64_t wps, int64_t k, const char* next, int64_t next_step,
           const float* park_in, float* park_out, const Out& out) {
