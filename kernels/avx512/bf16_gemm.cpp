@@ -15,9 +15,10 @@
 //
 // Loop nest, prefetch and determinism as in f32_gemm_8x32__avx512: each tile runs over all k pairs with its
 // accumulators in registers, the first tile of a panel pair bringing the weights in (prefetching kPrefetchLines
-// pairs ahead) and the others reading them from L2 and prefetching the next pair (kernels/prefetch.h). Every output element is the same FMA chain over
-// k = 0, 1, ... whatever the column range or row split. (Against the former k chunks of 256 pairs this loop
-// measured 0.92-1.04x on Zen 5 with --isa avx512: the kernel is bound by its 32 FMAs per pair, not by loads.)
+// pairs ahead) and the others reading them from L2 and prefetching the next pair (kernels/prefetch.h). Every
+// output element is the same FMA chain over k = 0, 1, ... whatever the column range or row split. (Against the
+// former k chunks of 256 pairs this loop measured 0.92-1.04x on Zen 5 with --isa avx512: the kernel is bound
+// by its 32 FMAs per pair, not by loads.)
 #include <immintrin.h>
 
 #include <cstdint>
