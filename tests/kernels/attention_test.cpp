@@ -231,6 +231,8 @@ TEST_P(AttentionTest, MaskedKeysTakeNoPart) {
     if (c.mask == MaskKind::per_query)  // a random per-query mask rarely masks a key for every query: make some
       for (int64_t i = 0; i < c.tq; ++i)
         for (int64_t j = 1; j < c.tk; j += 4) p.mask[size_t(i * c.tk + j)] = 0;
+    else  // runs of masked keys as long as a kernel's key block (32) and its QK tile (8), which it skips
+      for (int64_t j = 32; j < 80; ++j) p.mask[size_t(j)] = j < 64 || j >= 72 ? 0 : p.mask[size_t(j)];
     const std::vector<float> clean = p.dense(p.run(table(), {{0, c.heads}}));
     int64_t poisoned = 0;
     for (int64_t j = 0; j < c.tk; ++j) {
