@@ -2,6 +2,7 @@
 // (32 queries over 120 video + 32 action keys, 24 heads of 128), masks per key and per query, strided q/k/v/out,
 // head ranges that must reproduce one whole call bit for bit, fully masked queries and NaN propagation.
 #include <gtest/gtest.h>
+#include <pthread.h>
 
 #include <cmath>
 #include <cstring>
@@ -286,6 +287,30 @@ TEST_P(AttentionTest, NaNPropagates) {
     p.v_at(39)[0 * D + 3] = nan;
     check(p, [](int64_t, int64_t h, int64_t d) { return h == 0 && d == 3; });
   }
+}
+
+// docs/embedding.md promises that a calling thread with 256 KiB of stack is enough: a kernel may keep its
+// per-chunk buffers there (the AVX-512 one about 54 KiB at head_dim 128).
+TEST_P(AttentionTest, RunsOnA256KiBStack) {
+  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  struct Job {
+    AttnProblem problem;
+    const KernelTable* table;
+    std::vector<float> out;
+  } job{AttnProblem({32, 152, 4, 128, MaskKind::none, true}, 21), &table(), {}};
+  pthread_attr_t attr;
+  ASSERT_EQ(pthread_attr_init(&attr), 0);
+  ASSERT_EQ(pthread_attr_setstacksize(&attr, 256 << 10), 0);
+  pthread_t thread;
+  const int created = pthread_create(&thread, &attr, [](void* arg) -> void* {
+    auto* j = static_cast<Job*>(arg);
+    j->out = j->problem.run(*j->table, {{0, 4}});
+    return nullptr;
+  }, &job);
+  pthread_attr_destroy(&attr);
+  ASSERT_EQ(created, 0);
+  ASSERT_EQ(pthread_join(thread, nullptr), 0);
+  EXPECT_EQ(job.out, job.problem.run(table(), {{0, 4}}));
 }
 
 TEST_P(AttentionTest, ScratchSizeCoversKeys) {
