@@ -12,7 +12,7 @@
 // FMAs; between key blocks the accumulators wait in a stack copy of the chunk's rows.
 // Against the previous layout (queries broadcast against a transposed 16-key block, keys packed per block,
 // 4 KiB-strided accumulators in the output rows) on Zen 5: attention 1.3-1.5x faster in attention_bench, and
-// 23-26% less attention time in a base step and prologue (docs/performance.md).
+// 20-28% less attention time in a base step and prologue (docs/performance.md).
 //
 // Masks: key blocks and QK tiles that no query of the chunk attends are skipped, and so are value rows that
 // none attends (never read); with a per-query mask, a key attended by only some queries is added with a masked
