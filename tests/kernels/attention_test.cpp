@@ -233,7 +233,8 @@ TEST_P(AttentionTest, MaskedKeysTakeNoPart) {
       for (int64_t i = 0; i < c.tq; ++i)
         for (int64_t j = 1; j < c.tk; j += 4) p.mask[size_t(i * c.tk + j)] = 0;
     else  // runs of masked keys as long as a kernel's key block (32) and its QK tile (8), which it skips
-      for (int64_t j = 32; j < 80; ++j) p.mask[size_t(j)] = j < 64 || j >= 72 ? 0 : p.mask[size_t(j)];
+      for (int64_t j = 32; j < 80; ++j)
+        if (j < 64 || j >= 72) p.mask[size_t(j)] = 0;  // keys [32, 64) and [72, 80)
     const std::vector<float> clean = p.dense(p.run(table(), {{0, c.heads}}));
     int64_t poisoned = 0;
     for (int64_t j = 0; j < c.tk; ++j) {
