@@ -318,7 +318,9 @@ void write_safetensors_streamed(const std::filesystem::path& path, const std::ve
   } catch (const nlohmann::json::exception& e) {
     fail(where, ": cannot encode the header: ", e.what());
   }
-  header.append((8 - header.size() % 8) % 8, ' ');
+  // Spaces after the JSON (the format's padding) so that the data starts 64 bytes into the file after the
+  // length: with the mapping page-aligned, a tensor at a multiple of 64 bytes is cache-line aligned in memory.
+  header.append((kDataAlignment - (sizeof(uint64_t) + header.size()) % kDataAlignment) % kDataAlignment, ' ');
   unsigned char length[8];
   for (int i = 0; i < 8; ++i) length[i] = static_cast<unsigned char>(uint64_t(header.size()) >> (8 * i));
 

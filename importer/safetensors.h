@@ -60,6 +60,10 @@ class SafetensorsFile {
   std::map<std::string, size_t> index_;
 };
 
+// The writers below start the data section kDataAlignment bytes into the file (padding the header), so a
+// tensor whose offset is a multiple of it is that aligned in a mapping of the file.
+constexpr uint64_t kDataAlignment = 64;
+
 // Writes `tensors` (in the given order, which is also the offset order) and `metadata` to `path`.
 // The file is written unnamed (O_TMPFILE) in `path`'s directory, named `<path>.tmp-<pid>` once complete and
 // renamed over `path`, so neither a failure nor a killed process leaves a partial file (or any file) behind.

@@ -446,6 +446,26 @@ TEST_F(SafetensorsTest, RoundTripsEveryDtype) {
   EXPECT_EQ(raw.substr(8, 14), "{\"__metadata__");
 }
 
+TEST_F(SafetensorsTest, WriterStartsTheDataCacheLineAligned) {
+  // Header lengths of every residue mod 64 (the note grows by a byte each time): the spaces after the JSON
+  // always bring the data section to a multiple of kDataAlignment (64) bytes into the file, so the first
+  // tensor of a mapping, and every tensor at a multiple of 64 after it, is cache-line aligned.
+  const fs::path path = dir_ / "aligned.safetensors";
+  for (size_t extra = 0; extra < 64; ++extra) {
+    SCOPED_TRACE(extra);
+    const Tensor first = patterned(DType::BF16, {32}, 1), second = patterned(DType::F32, {3}, 2);
+    write_safetensors(path, {{"first", first}, {"second", second}}, {{"note", std::string(extra, 'x')}});
+    const std::string raw = read_bytes(path);
+    uint64_t header_size = 0;
+    for (int i = 7; i >= 0; --i) header_size = (header_size << 8) | static_cast<unsigned char>(raw[size_t(i)]);
+    EXPECT_EQ((8 + header_size) % kDataAlignment, 0u);
+    const SafetensorsFile file = SafetensorsFile::open(path);
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(file.tensor("first").data()) % kDataAlignment, 0u);
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(file.tensor("second").data()) % kDataAlignment, 0u);  // at 64 bytes
+    EXPECT_EQ(bytes_of(file.tensor("second")), bytes_of(second));
+  }
+}
+
 TEST_F(SafetensorsTest, WriteLeavesNoTempFilesAndOverwrites) {
   const fs::path path = dir_ / "w.safetensors";
   write_safetensors(path, {{"a", patterned(DType::F32, {4}, 1)}});
