@@ -149,28 +149,35 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   std::vector<std::function<void(std::vector<std::byte>&)>> fills;
   json weight_index = json::object();
   uint64_t weight_bytes = 0;
-  for (const auto& [name, t] : m.weights) {
-    if (packed.count(name)) {
-      const int64_t n = t.dim(0), k = t.numel() / n;
-      const bool bf16 = options.dtype == DType::BF16;
-      const int64_t elements = int64_t(bf16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k));
-      specs.push_back({name, options.dtype, {elements}});
-      // Init-captures: clang 14 cannot capture a structured binding by name.
-      fills.push_back([t = t, n, k, bf16](std::vector<std::byte>& bytes) {
-        const std::vector<float> values = t.to_f32();
-        if (bf16) kernels::pack_bf16(values.data(), n, k, reinterpret_cast<uint16_t*>(bytes.data()));
-        else kernels::pack_f32(values.data(), n, k, reinterpret_cast<float*>(bytes.data()));
-      });
-      weight_index[name] = {{"kind", "packed"}, {"shape", t.shape()}, {"dtype", std::string(dtype_name(options.dtype))}};
-      weight_bytes += uint64_t(elements) * dtype_size(options.dtype);
-    } else {
-      specs.push_back({name, DType::F32, t.shape()});
-      fills.push_back([t = t](std::vector<std::byte>& bytes) {
-        const std::vector<float> values = t.to_f32();
-        std::memcpy(bytes.data(), values.data(), bytes.size());
-      });
-      weight_index[name] = {{"kind", "plain"}, {"shape", t.shape()}};
-      weight_bytes += uint64_t(t.numel()) * 4;
+  // The packed weights first: the data section is kDataAlignment-aligned and a packed weight's size is a
+  // multiple of 64 bytes (16-column panels of k floats or k/2 bf16 pairs), so every one of them is cache-line
+  // aligned in the mapping. Misaligned, each weight vector a GEMM loads spans two lines: on Zen 5, 0-4%
+  // slower in bf16 and 6-11% in fp32 on one thread (docs/performance.md).
+  for (const bool packed_pass : {true, false}) {
+    for (const auto& [name, t] : m.weights) {
+      if (bool(packed.count(name)) != packed_pass) continue;
+      if (packed_pass) {
+        const int64_t n = t.dim(0), k = t.numel() / n;
+        const bool bf16 = options.dtype == DType::BF16;
+        const int64_t elements = int64_t(bf16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k));
+        specs.push_back({name, options.dtype, {elements}});
+        // Init-captures: clang 14 cannot capture a structured binding by name.
+        fills.push_back([t = t, n, k, bf16](std::vector<std::byte>& bytes) {
+          const std::vector<float> values = t.to_f32();
+          if (bf16) kernels::pack_bf16(values.data(), n, k, reinterpret_cast<uint16_t*>(bytes.data()));
+          else kernels::pack_f32(values.data(), n, k, reinterpret_cast<float*>(bytes.data()));
+        });
+        weight_index[name] = {{"kind", "packed"}, {"shape", t.shape()}, {"dtype", std::string(dtype_name(options.dtype))}};
+        weight_bytes += uint64_t(elements) * dtype_size(options.dtype);
+      } else {
+        specs.push_back({name, DType::F32, t.shape()});
+        fills.push_back([t = t](std::vector<std::byte>& bytes) {
+          const std::vector<float> values = t.to_f32();
+          std::memcpy(bytes.data(), values.data(), bytes.size());
+        });
+        weight_index[name] = {{"kind", "plain"}, {"shape", t.shape()}};
+        weight_bytes += uint64_t(t.numel()) * 4;
+      }
     }
   }
   std::map<std::pair<uint64_t, Shape>, std::string> constant_names;  // content -> tensor name
@@ -244,6 +251,12 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   report["convert_seconds"] = seconds;
   say(cat("done in ", seconds, " s"));
   return report;
+}
+
+size_t Bundle::misaligned_packed_weights() const {
+  size_t count = 0;
+  for (const auto& [name, t] : packed_) count += reinterpret_cast<uintptr_t>(t.data()) % kDataAlignment != 0;
+  return count;
 }
 
 Bundle Bundle::open(const fs::path& path) {

@@ -1,6 +1,6 @@
 // The `.wamb` bundle: one file that is valid safetensors (any safetensors reader lists it). Its tensors are
-// the GEMM weights packed in the layout the kernels read (F32 or BF16), the other weights as F32, and the
-// graphs' constants (deduplicated); its `__metadata__` holds
+// the GEMM weights packed in the layout the kernels read (F32 or BF16), first, each on a 64-byte boundary of the
+// file; then the other weights as F32 and the graphs' constants (deduplicated). Its `__metadata__` holds
 //   wam.format          "anystep-wam-bundle"
 //   wam.format_version  "1"
 //   wam.manifest        JSON: family, config, stats, gemm dtype, budgets, intervals, the compiled graphs
@@ -59,6 +59,9 @@ class Bundle {
   const Graph& teacher_step() const { return *teacher_step_; }
   const TensorMap& plain_weights() const { return plain_; }    // F32, borrowed from the mapping
   const TensorMap& packed_weights() const { return packed_; }  // packed GEMM weights, borrowed
+  // Packed weights not at a 64-byte address: those of bundles written before their alignment (still read
+  // and correct, but their GEMMs are slower: `wam convert` again).
+  size_t misaligned_packed_weights() const;
   const nlohmann::json& manifest() const { return manifest_; }
   uint64_t file_size() const { return file_->file_size(); }
   void prefault() const { file_->prefault(); }  // see SafetensorsFile::prefault

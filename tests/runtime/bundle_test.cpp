@@ -121,6 +121,40 @@ TEST_F(BundleTest, LoadRejectsAnotherFormatVersionAModifiedManifestAndATruncated
   EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "export" / "scheduler.safetensors"); }), HasSubstr("not a .wamb bundle"));
 }
 
+// Convert puts the packed weights first in the 64-byte aligned data section: every one is cache-line
+// aligned in the mapping. A bundle of the older layout (here: a 4-byte tensor ahead of them) still loads
+// and runs to the same bytes, and says how many are misaligned.
+TEST_F(BundleTest, PackedWeightsAreCacheLineAlignedAndAnOlderLayoutStillRuns) {
+  const Export ex = load_export(dir_ / "export");
+  TensorMap generated;
+  const CallInputs in = complete_inputs(ex.config, {}, 3, generated);
+  for (DType dtype : {DType::F32, DType::BF16}) {
+    SCOPED_TRACE(dtype_name(dtype));
+    ConvertOptions o;
+    o.dtype = dtype;
+    o.budgets = {1, 2};
+    const auto path = dir_ / "m.wamb", shifted = dir_ / "shifted.wamb";
+    std::filesystem::remove(path);
+    convert_export(dir_ / "export", path, o);
+    const Bundle bundle = Bundle::open(path);
+    ASSERT_FALSE(bundle.packed_weights().empty());
+    for (const auto& [name, t] : bundle.packed_weights())
+      EXPECT_EQ(reinterpret_cast<uintptr_t>(t.data()) % 64, 0u) << name;
+    EXPECT_EQ(bundle.misaligned_packed_weights(), 0u);
+
+    const SafetensorsFile file = SafetensorsFile::open(path);
+    std::vector<std::pair<std::string, Tensor>> tensors = {{"older_layout", Tensor::zeros(DType::U8, {4})}};
+    for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name).clone());
+    write_safetensors(shifted, tensors, file.metadata());
+    EXPECT_EQ(Bundle::open(shifted).misaligned_packed_weights(), bundle.packed_weights().size());
+
+    EngineSession aligned_session(EngineModel::load(path, EngineOptions{std::nullopt, 2}));
+    EngineSession shifted_session(EngineModel::load(shifted, EngineOptions{std::nullopt, 2}));
+    EXPECT_EQ(run_call(aligned_session, in, testing::fixed_budget(2)).action_normalized.to_f32(),
+              run_call(shifted_session, in, testing::fixed_budget(2)).action_normalized.to_f32());
+  }
+}
+
 TEST_F(BundleTest, RejectsABudgetNotCompiledIn) {
   ConvertOptions o;
   o.budgets = {1, 2};
