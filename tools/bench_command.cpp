@@ -65,6 +65,9 @@ Command add_bench_command(CLI::App& app) {
     if (!a->isa.empty() && !(isa = kernels::isa_from_name(a->isa))) fail("--isa: unknown ISA '", a->isa, "'");
     const auto model = EngineModel::load(a->model, EngineOptions{isa, a->threads});
     const ModelConfig& config = model->config();
+    if (const size_t off = model->bundle().misaligned_packed_weights())
+      std::cerr << "bench: " << off << " of " << model->bundle().packed_weights().size() << " packed weights in " << a->model
+                << " are not 64-byte aligned (written by an older wam): its GEMMs run slower; convert it again\n";
     std::vector<Policy> rows;
     for (int k : parse_budget_list(a->budgets)) rows.push_back({Policy::Kind::fixed, k});
     const bool has_gate = model->bundle().stats().has_gate();

@@ -92,6 +92,7 @@ json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
           {"isa", std::string(kernels::isa_name(model->isa()))},
           {"kernels", {{"f32_gemm", k.f32_gemm_name}, {"bf16_gemm", k.bf16_gemm_name}, {"attention", k.attention_name}}},
           {"weights_bytes", report.at("weights_bytes")},
+          {"packed_weights", {{"count", b.packed_weights().size()}, {"misaligned", b.misaligned_packed_weights()}}},
           {"folded_constants", {{"tensors", report.at("constants")}, {"bytes", report.at("constant_bytes")}}},
           {"step_flops_before_compilation", report.at("step_flops_before")},
           {"report", report},
@@ -120,6 +121,9 @@ void print_text(const json& j) {
               << "  lora: " << j["lora"]["applied"] << " of " << j["lora"]["expected"] << " fused; kernels (" << j["isa"].get<std::string>()
               << "): " << j["kernels"]["f32_gemm"].get<std::string>() << ", " << j["kernels"]["bf16_gemm"].get<std::string>() << ", "
               << j["kernels"]["attention"].get<std::string>() << "\n";
+    if (const json& w = j["packed_weights"]; w["misaligned"] != 0)
+      std::cout << "  packed weights: " << w["misaligned"] << " of " << w["count"]
+                << " not 64-byte aligned (written by an older wam; convert again for faster GEMMs)\n";
     auto line = [](const std::string& name, const json& plan) {
       std::cout << "  " << name << ": " << plan["nodes"] << " nodes, " << plan["flops"] << " FLOP, arena " << plan["arena_bytes"]
                 << " B (lower bound " << plan["lower_bound_bytes"] << ", naive " << plan["naive_bytes"] << ")\n";

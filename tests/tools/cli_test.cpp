@@ -402,5 +402,31 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
 }
 
+// A bundle of the older layout, its packed weights off the cache lines (here: a 4-byte tensor ahead of them),
+// still runs, and inspect and bench say that converting it again makes its GEMMs faster.
+TEST_F(Cli, InspectAndBenchSayWhenPackedWeightsAreMisaligned) {
+  const Result aligned = wam({"inspect", bundle().string(), "--json"});
+  ASSERT_EQ(aligned.code, 0) << aligned;
+  const auto j = nlohmann::json::parse(aligned.out);
+  EXPECT_GT(j["packed_weights"]["count"].get<int>(), 0);
+  EXPECT_EQ(j["packed_weights"]["misaligned"], 0);
+  const Result aligned_text = wam({"inspect", bundle().string()});
+  EXPECT_EQ(aligned_text.out.find("not 64-byte aligned"), std::string::npos) << aligned_text;
+
+  const fs::path shifted = tmp / "shifted.wamb";
+  const SafetensorsFile file = SafetensorsFile::open(bundle());
+  std::vector<std::pair<std::string, Tensor>> tensors = {{"older_layout", Tensor::zeros(DType::U8, {4})}};
+  for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name).clone());
+  write_safetensors(shifted, tensors, file.metadata());
+  const Result text = wam({"inspect", shifted.string()});
+  ASSERT_EQ(text.code, 0) << text;
+  const std::string count = j["packed_weights"]["count"].dump();
+  EXPECT_NE(text.out.find("packed weights: " + count + " of " + count + " not 64-byte aligned"), std::string::npos) << text;
+  const Result bench = wam({"bench", shifted.string(), "--budgets", "1", "--policy", "fixed:1", "--calls", "1", "--warmup", "0"});
+  ASSERT_EQ(bench.code, 0) << bench;
+  EXPECT_NE(bench.err.find("are not 64-byte aligned (written by an older wam): its GEMMs run slower; convert it again"),
+            std::string::npos) << bench;
+}
+
 }  // namespace
 }  // namespace wam
