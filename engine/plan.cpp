@@ -102,6 +102,10 @@ Plan::~Plan() = default;
 
 namespace {
 
+// Elementwise work is split across the pool in units of this many floats (32 KiB): a residual add of 32 or
+// more tokens of width 1024 splits, the [6, 1024] modulation adds run on the calling thread.
+constexpr int64_t kElementwiseGrain = 8192;
+
 template <class T = float>
 T* at(std::byte* arena, const Operand& o) {
   return reinterpret_cast<T*>(arena + o.offset);
@@ -521,6 +525,14 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
       case Op::Mul: {
         const float* a = read(arena, s.in[0]);
         const float* b = read(arena, s.in[1]);
+        if (s.op == Op::Add && s.in[0].shape == s.out.shape && s.in[1].shape == s.out.shape) {
+          // Same shapes (the residual adds): the vector kernel, split across the pool (elementwise, so any
+          // split gives the same bytes).
+          parallel(pool, profiler, s, name_, count, kElementwiseGrain, [&](int64_t begin, int64_t end, int) {
+            kt.add(a + begin, b + begin, y + begin, end - begin);
+          });
+          break;
+        }
         const Shape& shape = s.out.shape;
         const int64_t inner = shape.empty() ? 1 : shape.back();
         const int64_t rank = int64_t(shape.size());

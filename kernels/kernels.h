@@ -130,6 +130,7 @@ struct KernelTable {
   void (*rope)(const RopeArgs&);
   void (*gelu_tanh)(const float* x, float* y, int64_t count);
   void (*silu)(const float* x, float* y, int64_t count);
+  void (*add)(const float* a, const float* b, float* y, int64_t count);  // y = a + b; y may alias a or b
 };
 
 // The table of `isa`; throws wam::Error if this host does not support it. Entries an ISA does not improve on

@@ -1,4 +1,4 @@
-// The row-wise kernels in AVX2 + FMA: layer_norm (plain, affine, modulate), rms_norm, rope, gelu_tanh, silu.
+// The row-wise kernels in AVX2 + FMA: layer_norm (plain, affine, modulate), rms_norm, rope, gelu_tanh, silu, add.
 //
 // As in the avx512 kernels: norms go one row at a time and fully (statistics first, then the writes, so y may
 // alias x). A row's sums run over 32 partial sums (four ymm, 32 floats per step), then one ymm for the
@@ -131,6 +131,16 @@ inline void elementwise(const float* x, float* y, int64_t count, F f) {
   }
 }
 
+template <class F>
+inline void elementwise(const float* a, const float* b, float* y, int64_t count, F f) {
+  int64_t i = 0;
+  for (; i + 8 <= count; i += 8) _mm256_storeu_ps(y + i, f(_mm256_loadu_ps(a + i), _mm256_loadu_ps(b + i)));
+  if (i < count) {
+    const __m256i m = tail_mask(count - i);
+    _mm256_maskstore_ps(y + i, m, f(_mm256_maskload_ps(a + i, m), _mm256_maskload_ps(b + i, m)));
+  }
+}
+
 }  // namespace
 
 void layer_norm(const RowArgs& a) {
@@ -172,5 +182,9 @@ void rope(const RopeArgs& a) {
 void gelu_tanh(const float* x, float* y, int64_t count) { elementwise(x, y, count, [](__m256 v) { return gelu_tanh_ps(v); }); }
 
 void silu(const float* x, float* y, int64_t count) { elementwise(x, y, count, [](__m256 v) { return silu_ps(v); }); }
+
+void add(const float* a, const float* b, float* y, int64_t count) {
+  elementwise(a, b, y, count, [](__m256 u, __m256 v) { return _mm256_add_ps(u, v); });
+}
 
 }  // namespace wam::kernels::avx2

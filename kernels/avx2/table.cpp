@@ -19,6 +19,7 @@ void fill_avx2(KernelTable& table) {
   table.rope = avx2::rope;
   table.gelu_tanh = avx2::gelu_tanh;
   table.silu = avx2::silu;
+  table.add = avx2::add;
 }
 
 }  // namespace wam::kernels

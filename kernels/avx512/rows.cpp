@@ -1,4 +1,4 @@
-// The row-wise kernels in AVX-512: layer_norm (plain, affine, modulate), rms_norm, rope, gelu_tanh, silu.
+// The row-wise kernels in AVX-512: layer_norm (plain, affine, modulate), rms_norm, rope, gelu_tanh, silu, add.
 //
 // Norms go one row at a time and fully (statistics first, then the writes, so y may alias x). A row's sums run
 // over 64 partial sums (four zmm, 64 floats per step), then one zmm for the remaining full 16-float steps and
@@ -128,6 +128,16 @@ inline void elementwise(const float* x, float* y, int64_t count, F f) {
   }
 }
 
+template <class F>
+inline void elementwise(const float* a, const float* b, float* y, int64_t count, F f) {
+  int64_t i = 0;
+  for (; i + 16 <= count; i += 16) _mm512_storeu_ps(y + i, f(_mm512_loadu_ps(a + i), _mm512_loadu_ps(b + i)));
+  if (i < count) {
+    const __mmask16 m = first_lanes(count - i);
+    _mm512_mask_storeu_ps(y + i, m, f(_mm512_maskz_loadu_ps(m, a + i), _mm512_maskz_loadu_ps(m, b + i)));
+  }
+}
+
 }  // namespace
 
 void layer_norm(const RowArgs& a) {
@@ -167,5 +177,9 @@ void rope(const RopeArgs& a) {
 void gelu_tanh(const float* x, float* y, int64_t count) { elementwise(x, y, count, [](__m512 v) { return gelu_tanh_ps(v); }); }
 
 void silu(const float* x, float* y, int64_t count) { elementwise(x, y, count, [](__m512 v) { return silu_ps(v); }); }
+
+void add(const float* a, const float* b, float* y, int64_t count) {
+  elementwise(a, b, y, count, [](__m512 u, __m512 v) { return _mm512_add_ps(u, v); });
+}
 
 }  // namespace wam::kernels::avx512

@@ -19,6 +19,7 @@ void fill_avx512(KernelTable& table) {
   table.rope = avx512::rope;
   table.gelu_tanh = avx512::gelu_tanh;
   table.silu = avx512::silu;
+  table.add = avx512::add;
 }
 
 }  // namespace wam::kernels

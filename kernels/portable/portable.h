@@ -19,6 +19,7 @@ void rms_norm(const RowArgs& args);
 void rope(const RopeArgs& args);
 void gelu_tanh(const float* x, float* y, int64_t count);
 void silu(const float* x, float* y, int64_t count);
+void add(const float* a, const float* b, float* y, int64_t count);
 
 // 0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3))), as graph/ops.def defines GeluTanh.
 inline float gelu_tanh_scalar(float x) {

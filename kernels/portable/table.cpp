@@ -19,6 +19,7 @@ KernelTable portable_table() {
   t.rope = portable::rope;
   t.gelu_tanh = portable::gelu_tanh;
   t.silu = portable::silu;
+  t.add = portable::add;
   return t;
 }
 

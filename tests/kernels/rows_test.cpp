@@ -1,5 +1,5 @@
 // The row-wise entries of every ISA's table (layer_norm plain / affine / modulate, rms_norm, rope, gelu_tanh,
-// silu) against the reference executor on odd widths, with row ranges that must reproduce one whole call bit
+// silu, add) against the reference executor on odd widths, with row ranges that must reproduce one whole call bit
 // for bit, in-place use (y = x) and NaN propagation.
 #include <gtest/gtest.h>
 
@@ -249,6 +249,47 @@ TEST_P(RowsTest, GeluTanhMatchesReference) {
 TEST_P(RowsTest, SiluMatchesReference) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   check_activation(table(), false);
+}
+
+// add: exactly a + b in fp32 (the reference's double sum of two floats rounds to the same float), on widths
+// with every tail, under any split and in place over either input; a NaN stays in its element.
+TEST_P(RowsTest, AddMatchesReference) {
+  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  const KernelTable& t = table();
+  for (int64_t count : {int64_t{1}, int64_t{15}, int64_t{17}, int64_t{33}, int64_t{1000}, int64_t{3072}}) {
+    SCOPED_TRACE(::testing::Message() << "count " << count);
+    const std::vector<float> a = random_floats(size_t(count), uint32_t(count), -4.0f, 4.0f);
+    const std::vector<float> b = random_floats(size_t(count), uint32_t(count) + 1, -4.0f, 4.0f);
+    std::vector<float> y(a.size(), std::numeric_limits<float>::quiet_NaN());
+    t.add(a.data(), b.data(), y.data(), count);
+    const std::vector<float> want =
+        testing::reference_op(Op::Add, {Tensor::from_f32({count}, a), Tensor::from_f32({count}, b)}).to_f32();
+    EXPECT_TRUE(same_bytes(y, want));
+    for (int64_t cut : {int64_t{1}, int64_t{13}, count / 2}) {
+      if (cut >= count) continue;
+      std::vector<float> parts(a.size());
+      t.add(a.data(), b.data(), parts.data(), cut);
+      t.add(a.data() + cut, b.data() + cut, parts.data() + cut, count - cut);
+      EXPECT_TRUE(same_bytes(parts, y)) << "split at " << cut;
+    }
+    std::vector<float> into_a = a, into_b = b;
+    t.add(into_a.data(), b.data(), into_a.data(), count);
+    t.add(a.data(), into_b.data(), into_b.data(), count);
+    EXPECT_TRUE(same_bytes(into_a, y)) << "in place over a";
+    EXPECT_TRUE(same_bytes(into_b, y)) << "in place over b";
+  }
+  std::vector<float> a(37, 1.0f), b(37, 2.0f), y(37);
+  a[3] = b[20] = std::numeric_limits<float>::quiet_NaN();
+  t.add(a.data(), b.data(), y.data(), 37);
+  for (int64_t i = 0; i < 37; ++i) {
+    if (i == 3 || i == 20)
+      EXPECT_TRUE(std::isnan(y[size_t(i)])) << "element " << i;
+    else
+      EXPECT_EQ(y[size_t(i)], 3.0f) << "element " << i;
+  }
+  float sentinel = 5.0f;
+  t.add(a.data(), b.data(), &sentinel, 0);
+  EXPECT_EQ(sentinel, 5.0f);
 }
 
 INSTANTIATE_TEST_SUITE_P(AllIsas, RowsTest, ::testing::ValuesIn(testing::all_isas()), testing::isa_test_name);
