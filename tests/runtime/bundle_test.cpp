@@ -11,6 +11,7 @@
 #include "runtime/engine_runner.h"
 #include "runtime/reference_runner.h"
 #include "tests/runtime/run_util.h"
+#include "tests/safetensors_util.h"
 #include "tests/test_util.h"
 
 namespace wam {
@@ -95,11 +96,9 @@ TEST_F(BundleTest, RejectsABudgetTheExportDoesNotHave) {
 // Rewrites the bundle with one metadata entry changed (the tensors kept).
 void rewrite_metadata(const std::filesystem::path& path, const std::string& key, const std::string& value) {
   const SafetensorsFile file = SafetensorsFile::open(path);
-  std::vector<std::pair<std::string, Tensor>> tensors;
-  for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name).clone());
   auto meta = file.metadata();
   meta[key] = value;
-  write_safetensors(path, tensors, meta);
+  write_safetensors(path, testing::all_tensors(file), meta);
 }
 
 TEST_F(BundleTest, LoadRejectsAnotherFormatVersionAModifiedManifestAndATruncatedFile) {
@@ -142,10 +141,7 @@ TEST_F(BundleTest, PackedWeightsAreCacheLineAlignedAndAnOlderLayoutStillRuns) {
       EXPECT_EQ(reinterpret_cast<uintptr_t>(t.data()) % 64, 0u) << name;
     EXPECT_EQ(bundle.misaligned_packed_weights(), 0u);
 
-    const SafetensorsFile file = SafetensorsFile::open(path);
-    std::vector<std::pair<std::string, Tensor>> tensors = {{"older_layout", Tensor::zeros(DType::U8, {4})}};
-    for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name).clone());
-    write_safetensors(shifted, tensors, file.metadata());
+    testing::write_misaligned_copy(path, shifted);
     EXPECT_EQ(Bundle::open(shifted).misaligned_packed_weights(), bundle.packed_weights().size());
 
     EngineSession aligned_session(EngineModel::load(path, EngineOptions{std::nullopt, 2}));

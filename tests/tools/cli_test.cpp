@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "importer/safetensors.h"
+#include "tests/safetensors_util.h"
 #include "tests/test_util.h"
 #include "tests/tools/run_wam.h"
 
@@ -414,10 +415,7 @@ TEST_F(Cli, InspectAndBenchSayWhenPackedWeightsAreMisaligned) {
   EXPECT_EQ(aligned_text.out.find("not 64-byte aligned"), std::string::npos) << aligned_text;
 
   const fs::path shifted = tmp / "shifted.wamb";
-  const SafetensorsFile file = SafetensorsFile::open(bundle());
-  std::vector<std::pair<std::string, Tensor>> tensors = {{"older_layout", Tensor::zeros(DType::U8, {4})}};
-  for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name).clone());
-  write_safetensors(shifted, tensors, file.metadata());
+  testing::write_misaligned_copy(bundle(), shifted);
   const Result text = wam({"inspect", shifted.string()});
   ASSERT_EQ(text.code, 0) << text;
   const std::string count = j["packed_weights"]["count"].dump();
