@@ -6,6 +6,7 @@
 #include <iostream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <thread>
 #include <unistd.h>
 
 #include "base/atomic_file.h"
@@ -43,6 +44,7 @@ Command add_bench_command(CLI::App& app) {
   struct Args {
     std::string model, budgets = "1-10", policies, json_file, isa, plot, trace;
     int calls = 20, warmup = 3, threads = ThreadPool::default_threads();
+    double pause_s = 0;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb)")->required();
@@ -51,12 +53,14 @@ Command add_bench_command(CLI::App& app) {
   cmd->add_option("--calls", a->calls, "timed calls per row")->default_val(20);
   cmd->add_option("--warmup", a->warmup, "untimed calls first, per row")->default_val(3);
   cmd->add_option("--threads", a->threads, "threads of the engine's pool");
+  cmd->add_option("--pause", a->pause_s, "idle this many seconds before each timed call, as between episodes (default 0)");
   cmd->add_option("--isa", a->isa, "force a kernel ISA");
   cmd->add_option("--json", a->json_file, "write the results as JSON to this file");
   cmd->add_option("--plot", a->plot, "draw call latency against budget, with the policies' points, to this PNG");
   cmd->add_option("--trace", a->trace, "profile the timed calls: Chrome trace JSON here, per-op summary in --json");
   return {cmd, [a] {
     if (a->calls < 1 || a->warmup < 0) fail("--calls must be >= 1 and --warmup >= 0");
+    if (!(a->pause_s >= 0 && a->pause_s <= 3600)) fail("--pause: expected 0 to 3600 seconds, got ", a->pause_s);
     namespace fs = std::filesystem;
     if (!a->plot.empty() && fs::path(a->plot).extension() != ".png") fail("--plot: ", a->plot, ": expected a .png file name");
     for (const std::string& f : {a->plot, a->json_file, a->trace})  // fail before minutes of timing, not after
@@ -89,7 +93,8 @@ Command add_bench_command(CLI::App& app) {
     if (!a->trace.empty()) profiler = std::make_unique<Profiler>(size_t(1) << 20);
     const double step_flops = double(model->step(0).stats().flops);
     std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per row after "
-              << a->warmup << " warm-up; inputs vary by seed\n"
+              << a->warmup << " warm-up" << (a->pause_s > 0 ? cat(", each after a pause of ", a->pause_s, " s") : std::string())
+              << "; inputs vary by seed\n"
               << std::left << std::setw(10) << "policy" << std::setw(9) << "budget" << std::setw(13) << "prologue p50" << std::setw(10)
               << "step p50" << std::setw(10) << "step p99" << std::setw(10) << "call p50" << std::setw(10) << "call p90" << std::setw(10)
               << "call p99" << std::setw(9) << "p99/p50" << std::setw(11) << "sched p50" << "step GFLOP/s\n";
@@ -107,6 +112,9 @@ Command add_bench_command(CLI::App& app) {
         TensorMap generated;
         const CallInputs in = complete_inputs(config, {}, uint64_t(call), generated, policy.kind == Policy::Kind::gate);
         options.profiler = call < a->warmup ? nullptr : profiler.get();  // the timed calls only
+        // Idle as a robot is between episodes: what the host does to an idle process's memory then shows in the
+        // call (docs/performance.md, "The first call after a pause").
+        if (call >= a->warmup && a->pause_s > 0) std::this_thread::sleep_for(std::chrono::duration<double>(a->pause_s));
         session.run(input_views(in), out.view, options);
         if (call < a->warmup) continue;
         const Outputs& o = out.view;
@@ -152,7 +160,7 @@ Command add_bench_command(CLI::App& app) {
                 << 100.0 * p["scheduler_share"].get<double>() << "% of a call\n";
     if (!a->json_file.empty()) {
       json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
-                {"warmup", a->warmup}, {"budgets", fixed_rows}, {"policies", policy_rows}};
+                {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"budgets", fixed_rows}, {"policies", policy_rows}};
       if (profiler) j["profile"] = profiler->summary();
       write_file_atomically(a->json_file, j.dump(2) + "\n");
     }

@@ -2,6 +2,7 @@
 // Every failure a user can cause must exit 1 with one line "wam: error: ..." on stderr naming what is wrong.
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -401,6 +402,23 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--policy", "adaptive,bogus"}, {"--policy", "bogus"}));
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--budgets", "3-1"}, {"--budgets", "3-1"}));
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
+}
+
+// --pause idles before every timed call (not the warm-up ones) and says so in the table and the JSON.
+TEST_F(Cli, BenchPausesBeforeEachTimedCall) {
+  const fs::path json = tmp / "pause.json";
+  const std::string model = bundle().string();  // converted before the clock starts
+  const auto start = std::chrono::steady_clock::now();
+  const Result r = wam({"bench", model, "--budgets", "1", "--policy", "fixed:1", "--calls", "3", "--warmup", "1",
+                        "--threads", "1", "--pause", "0.25", "--json", json.string()});
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_GE(seconds, 3 * 0.25);
+  EXPECT_NE(r.out.find("each after a pause of 0.25 s"), std::string::npos) << r;
+  std::ifstream in(json);
+  EXPECT_EQ(nlohmann::json::parse(in)["pause_s"], 0.25);
+  for (const char* bad : {"-1", "nan", "4000"})
+    EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--pause", bad}, {"--pause", bad})) << bad;
 }
 
 // A bundle of the older layout, its packed weights off the cache lines (here: a 4-byte tensor ahead of them),
