@@ -404,7 +404,7 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
 }
 
-// --pause idles before every timed call (not the warm-up ones) and says so in the table and the JSON.
+// --pause idles before every timed call and says so in the table and the JSON; a bad value is an error.
 TEST_F(Cli, BenchPausesBeforeEachTimedCall) {
   const fs::path json = tmp / "pause.json";
   const std::string model = bundle().string();  // converted before the clock starts
