@@ -418,7 +418,7 @@ TEST_F(Cli, BenchPausesBeforeEachTimedCall) {
   std::ifstream in(json);
   EXPECT_EQ(nlohmann::json::parse(in)["pause_s"], 0.25);
   for (const char* bad : {"-1", "nan", "4000"})
-    EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--pause", bad}, {"--pause", bad})) << bad;
+    EXPECT_TRUE(fails_with({"bench", model, "--calls", "1", "--pause", bad}, {"--pause", bad})) << bad;
 }
 
 // A bundle of the older layout, its packed weights off the cache lines (here: a 4-byte tensor ahead of them),
