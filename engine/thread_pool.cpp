@@ -219,13 +219,15 @@ void ThreadPool::worker_main(int index) {
     }
     uint64_t ticket = w.ticket.load(std::memory_order_acquire);
     if (stop_.load(std::memory_order_seq_cst)) return;
-    seen = ticket;
-    if (ticket & 1) continue;  // the caller took this chunk already
-    // Take the chunk; the acquire pairs with the caller's store of the offer, publishing the job fields.
-    if (!w.ticket.compare_exchange_strong(ticket, ticket | 1, std::memory_order_acquire)) {
-      seen = ticket;  // stolen in the meantime
+    if (ticket & 1) {  // the caller took this chunk already
+      seen = ticket;
       continue;
     }
+    // Take the chunk; the acquire pairs with the caller's store of the offer, publishing the job fields.
+    // If the ticket moved on meantime (the caller stole the chunk, and may since have offered the next job or
+    // shut down), look at it afresh: `seen` stays behind it, so the next pass does not wait. Marking the new
+    // value seen here would skip that offer, or sleep through the shutdown.
+    if (!w.ticket.compare_exchange_strong(ticket, ticket | 1, std::memory_order_acquire)) continue;
     seen = ticket | 1;
     run_chunk(index);
     finish_chunk();

@@ -524,5 +524,33 @@ TEST(ThreadPoolTest, DestructorWithIdleWorkersReturnsPromptly) {
   });
 }
 
+// A worker that read an offer, was preempted before taking it, and found the ticket moved on when it resumed
+// (the caller had stolen the chunk, finished the call and begun the destructor) used to mark the shutdown ticket
+// as seen and sleep through it: the destructor's join hung. The window is a few instructions wide, so this
+// repeats the pattern (calls of tiny chunks, which the caller steals often, then destruction) for 3 s: the old
+// code hung in 4 of 10 runs of this test on a 2-core VM, and in 10 of 10 under TSan (scripts/sanitize tsan).
+TEST(ThreadPoolTest, DestructionRightAfterStolenChunksDoesNotHang) {
+  run_with_timeout("destruction after stolen chunks", 60, [] {
+    const auto t0 = std::chrono::steady_clock::now();
+    int rounds = 0;
+    for (; rounds < 1000 || std::chrono::steady_clock::now() - t0 < std::chrono::seconds(3); ++rounds) {
+      ThreadPool pool(4);
+      std::vector<int64_t> partial(4);
+      for (int call = 0; call < 20; ++call) {
+        const int64_t n = 1 + (7 * rounds + call) % 97;
+        pool.parallel_for(n, [&](int64_t b, int64_t e, int t) {
+          int64_t s = 0;
+          for (int64_t i = b; i < e; ++i) s += i;
+          partial[static_cast<size_t>(t)] = s;
+        });
+        int64_t s = 0;
+        for (int t = 0; t < std::min<int64_t>(4, n); ++t) s += partial[static_cast<size_t>(t)];
+        ASSERT_EQ(s, n * (n - 1) / 2) << "round " << rounds << ", call " << call;
+      }
+    }
+    std::printf("  %d pools created, used and destroyed\n", rounds);
+  });
+}
+
 }  // namespace
 }  // namespace wam
