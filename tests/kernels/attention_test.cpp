@@ -250,6 +250,36 @@ TEST_P(AttentionTest, MaskedKeysTakeNoPart) {
   }
 }
 
+// With a per-query mask, a key that some queries attend and others do not: NaN k and v rows reach every output of
+// the queries that attend it and no bit of the others' (a kernel that adds 0 x v for a masked pair, or lets the
+// NaN score into a masked query's maximum, fails).
+TEST_P(AttentionTest, PartlyMaskedKeysReachOnlyTheirQueries) {
+  WAM_SKIP_UNSUPPORTED_ISA(GetParam());
+  for (const AttnCase& c : {AttnCase{32, 152, 2, 128, MaskKind::per_query, true}, AttnCase{17, 33, 3, 64, MaskKind::per_query, false}}) {
+    SCOPED_TRACE(describe(c));
+    const AttnProblem clean(c, 23);
+    const std::vector<float> want = clean.dense(clean.run(table(), {{0, c.heads}}));
+    for (const int64_t j : {int64_t{3}, c.tk / 2, c.tk - 1}) {
+      SCOPED_TRACE("key " + ::testing::PrintToString(j));
+      AttnProblem p = clean;
+      int64_t attending = 0;
+      for (int64_t i = 0; i < c.tq; ++i) attending += p.attends(i, j) ? 1 : 0;
+      ASSERT_GT(attending, 0);
+      ASSERT_LT(attending, c.tq);
+      for (int64_t d = 0; d < p.width; ++d) p.k_at(j)[d] = p.v_at(j)[d] = std::numeric_limits<float>::quiet_NaN();
+      const std::vector<float> got = p.dense(p.run(table(), {{0, c.heads}}));
+      for (int64_t i = 0; i < c.tq; ++i)
+        for (int64_t col = 0; col < p.width; ++col) {
+          const float v = got[size_t(i * p.width + col)];
+          if (p.attends(i, j))
+            ASSERT_TRUE(std::isnan(v)) << "out[" << i << ", " << col << "] = " << v;
+          else
+            ASSERT_EQ(v, want[size_t(i * p.width + col)]) << "out[" << i << ", " << col << "]";
+        }
+    }
+  }
+}
+
 // A NaN in an attended q row poisons that query's head; in a k row, every query of that head; in one v
 // element, that output column of the head for every query. Everything else stays as computed without it.
 TEST_P(AttentionTest, NaNPropagates) {
