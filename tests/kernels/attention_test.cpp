@@ -37,6 +37,9 @@ const AttnCase kCases[] = {
     {17, 33, 3, 64, MaskKind::per_query, false},
     {1, 1, 1, 16, MaskKind::none, false},
     {5, 300, 2, 64, MaskKind::none, true},
+    {9, 25, 2, 48, MaskKind::per_query, false},  // head_dims whose P.V tiles end in a part tile
+    {17, 49, 2, 80, MaskKind::per_key, true},
+    {16, 24, 1, 112, MaskKind::none, false},
 };
 
 constexpr float kSentinel = -12345.5f;
@@ -232,9 +235,9 @@ TEST_P(AttentionTest, MaskedKeysTakeNoPart) {
     if (c.mask == MaskKind::per_query)  // a random per-query mask rarely masks a key for every query: make some
       for (int64_t i = 0; i < c.tq; ++i)
         for (int64_t j = 1; j < c.tk; j += 4) p.mask[size_t(i * c.tk + j)] = 0;
-    else  // runs of masked keys as long as a kernel's key block (32) and its QK tile (8), which it skips
-      for (int64_t j = 32; j < 80; ++j)
-        if (j < 64 || j >= 72) p.mask[size_t(j)] = 0;  // keys [32, 64) and [72, 80)
+    else  // runs of masked keys that cover whole key blocks (AVX-512 32, AVX2 24) and QK tiles, which it skips
+      for (int64_t j = 24; j < 80; ++j)
+        if (j < 64 || j >= 72) p.mask[size_t(j)] = 0;  // keys [24, 64) and [72, 80)
     const std::vector<float> clean = p.dense(p.run(table(), {{0, c.heads}}));
     int64_t poisoned = 0;
     for (int64_t j = 0; j < c.tk; ++j) {
