@@ -2,7 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
-#include <system_error>
+#include <exception>
 
 #include "base/error.h"
 
@@ -85,9 +85,10 @@ ThreadPool::ThreadPool(int threads) : threads_(threads) {
       workers_[i].thread = std::thread([this, i] { worker_main(i); });
       started_ = i;
     }
-  } catch (const std::system_error& e) {
+  } catch (const std::exception& e) {  // std::system_error from the OS, std::bad_alloc for the thread's state
+    const int failed = started_ + 1;       // shutdown() joins the started ones and resets started_
     shutdown();
-    fail("ThreadPool: cannot start worker thread ", started_ + 1, " of ", threads - 1, ": ", e.what());
+    fail("ThreadPool: cannot start worker thread ", failed, " of ", threads - 1, ": ", e.what());
   }
 }
 

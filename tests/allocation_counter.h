@@ -22,16 +22,23 @@ namespace wam::testing {
 inline std::atomic<int64_t> allocation_counter{0};
 // Calls of any operator new so far in this process.
 inline int64_t allocation_count() { return allocation_counter.load(); }
+// Set by a test: the call of operator new whose count reaches this value fails (a throwing form throws
+// std::bad_alloc, a nothrow form returns nullptr); -1, the default, never. Not under a sanitizer.
+inline std::atomic<int64_t> fail_allocation_at{-1};
 }  // namespace wam::testing
 
 #ifndef WAM_SANITIZER_BUILD
 namespace wam::testing::detail {
+// Counts the call; false if it is the one a test asked to fail.
+inline bool count_allocation() {
+  return allocation_counter.fetch_add(1, std::memory_order_relaxed) + 1 != fail_allocation_at.load(std::memory_order_relaxed);
+}
 inline void* counted_alloc(std::size_t size) {
-  allocation_counter.fetch_add(1, std::memory_order_relaxed);
+  if (!count_allocation()) return nullptr;
   return std::malloc(size == 0 ? 1 : size);
 }
 inline void* counted_aligned_alloc(std::size_t size, std::align_val_t align) {
-  allocation_counter.fetch_add(1, std::memory_order_relaxed);
+  if (!count_allocation()) return nullptr;
   void* p = nullptr;
   if (posix_memalign(&p, std::max(static_cast<std::size_t>(align), sizeof(void*)), size == 0 ? 1 : size) != 0) return nullptr;
   return p;

@@ -504,6 +504,34 @@ TEST(ThreadPoolTest, CallerBlocksWhileWaitingForASlowChunk) {
   EXPECT_LT(caller_cpu, 0.05) << "the caller spun for " << caller_cpu << " s while waiting";
 }
 
+// A worker that cannot be started (here: the allocation of its std::thread state fails) is a wam::Error naming
+// it, after the workers already started are joined; not an escaped std::bad_alloc, nor std::terminate for a
+// joinable thread destroyed with the pool.
+TEST(ThreadPoolTest, AWorkerThatCannotStartIsAnError) {
+#ifdef WAM_SANITIZER_BUILD
+  GTEST_SKIP() << "the sanitizer runtime owns operator new; allocation failures cannot be injected";
+#endif
+  struct Disarm {
+    ~Disarm() { testing::fail_allocation_at = -1; }
+  } disarm;
+  // A pool of 3 allocates its workers' array, then one thread state per worker: fail the first's or the second's.
+  for (int failed = 1; failed <= 2; ++failed) {
+    testing::fail_allocation_at = testing::allocation_count() + 1 + failed;
+    try {
+      ThreadPool pool(3);
+      ADD_FAILURE() << "the pool started although worker " << failed << " could not";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("cannot start worker thread " + std::to_string(failed) + " of 2"), std::string::npos)
+          << e.what();
+    }
+    testing::fail_allocation_at = -1;
+  }
+  ThreadPool pool(3);  // and the next pool starts
+  std::atomic<int> chunks{0};
+  pool.parallel_for(3, [&](int64_t, int64_t, int) { chunks.fetch_add(1); });
+  EXPECT_EQ(chunks.load(), 3);
+}
+
 TEST(ThreadPoolTest, DestructorWithIdleWorkersReturnsPromptly) {
   run_with_timeout("destructor", 30, [] {
     for (int T : {2, 4, 16}) {
