@@ -373,6 +373,19 @@ TEST(ThreadPoolTest, NestedExceptionPropagatesThroughBothLevels) {
                Error);
 }
 
+// 0 + 1 + ... + (n - 1) by one parallel_for on `pool`: per-chunk partial sums in their own slots of `partial`
+// (threads() long; the join orders the reads), added up by the caller. Tiny chunks, so the caller steals often.
+int64_t sum_below(ThreadPool& pool, int64_t n, std::vector<int64_t>& partial) {
+  pool.parallel_for(n, [&](int64_t b, int64_t e, int t) {
+    int64_t s = 0;
+    for (int64_t i = b; i < e; ++i) s += i;
+    partial[static_cast<size_t>(t)] = s;
+  });
+  int64_t s = 0;
+  for (int t = 0; t < std::min<int64_t>(pool.threads(), n); ++t) s += partial[static_cast<size_t>(t)];
+  return s;
+}
+
 TEST(ThreadPoolTest, TenThousandRapidCallsDoNotDeadlock) {
   for (int T : {2, 3, 4, 8}) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -382,14 +395,7 @@ TEST(ThreadPoolTest, TenThousandRapidCallsDoNotDeadlock) {
       int64_t total = 0;
       for (int call = 0; call < 10000; ++call) {
         const int64_t n = 1 + call % 97;  // includes counts below T
-        pool.parallel_for(n, [&](int64_t b, int64_t e, int t) {
-          int64_t s = 0;
-          for (int64_t i = b; i < e; ++i) s += i;
-          partial[static_cast<size_t>(t)] = s;  // each thread writes its own slot; the join orders the reads
-        });
-        const int chunks = static_cast<int>(std::min<int64_t>(T, n));
-        int64_t s = 0;
-        for (int t = 0; t < chunks; ++t) s += partial[static_cast<size_t>(t)];
+        const int64_t s = sum_below(pool, n, partial);
         ASSERT_EQ(s, n * (n - 1) / 2) << "call " << call;
         total += s;
       }
@@ -566,14 +572,7 @@ TEST(ThreadPoolTest, DestructionRightAfterStolenChunksDoesNotHang) {
       std::vector<int64_t> partial(4);
       for (int call = 0; call < 20; ++call) {
         const int64_t n = 1 + (7 * rounds + call) % 97;
-        pool.parallel_for(n, [&](int64_t b, int64_t e, int t) {
-          int64_t s = 0;
-          for (int64_t i = b; i < e; ++i) s += i;
-          partial[static_cast<size_t>(t)] = s;
-        });
-        int64_t s = 0;
-        for (int t = 0; t < std::min<int64_t>(4, n); ++t) s += partial[static_cast<size_t>(t)];
-        ASSERT_EQ(s, n * (n - 1) / 2) << "round " << rounds << ", call " << call;
+        ASSERT_EQ(sum_below(pool, n, partial), n * (n - 1) / 2) << "round " << rounds << ", call " << call;
       }
     }
     std::printf("  %d pools created, used and destroyed\n", rounds);
