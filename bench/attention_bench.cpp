@@ -41,7 +41,8 @@ void run_attention(benchmark::State& state, AttnCase c) {
   const size_t copies = c.cold ? kColdBytes / (2 * kv * sizeof(float)) + 1 : 1;
   std::vector<float> kvs = fill(2 * kv);
   kvs.resize(2 * kv * copies);
-  for (size_t i = 1; i < copies; ++i) std::copy(kvs.begin(), kvs.begin() + std::ptrdiff_t(2 * kv), kvs.begin() + std::ptrdiff_t(2 * kv * i));
+  for (size_t i = 1; i < copies; ++i)
+    std::copy(kvs.begin(), kvs.begin() + std::ptrdiff_t(2 * kv), kvs.begin() + std::ptrdiff_t(2 * kv * i));
   std::vector<float> out(size_t(c.tq * width));
   std::vector<std::vector<float>> scratch(size_t(c.threads), std::vector<float>(kernels::attention_scratch_floats(c.tk)));
   const kernels::KernelTable& table = kernels::kernel_table(ours_isa());
@@ -84,9 +85,9 @@ void register_all() {
       for (AttnCase c : shapes) {
         c.threads = threads;
         c.cold = cold;
-        const std::string name = std::string(cold ? "attention_cold" : "attention") + "/tq:" + std::to_string(c.tq) + "/tk:" + std::to_string(c.tk) +
-                                 "/heads:" + std::to_string(c.heads) + "/d:" + std::to_string(c.d) +
-                                 "/threads:" + std::to_string(threads) + "/impl:ours";
+        const std::string name = std::string(cold ? "attention_cold" : "attention") + "/tq:" + std::to_string(c.tq) +
+                                 "/tk:" + std::to_string(c.tk) + "/heads:" + std::to_string(c.heads) +
+                                 "/d:" + std::to_string(c.d) + "/threads:" + std::to_string(threads) + "/impl:ours";
         benchmark::RegisterBenchmark(name.c_str(), [c](benchmark::State& s) { run_attention(s, c); })
             ->UseRealTime()
             ->Unit(benchmark::kMicrosecond);

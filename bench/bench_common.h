@@ -5,6 +5,7 @@
 //   gemm/m:32/k:1024/n:3072/dtype:f32/threads:2/impl:ours
 //   gemm_cold/m:32/k:1024/n:3072/dtype:bf16/threads:1/impl:ours
 //   attention/tq:32/tk:152/heads:24/d:128/threads:1/impl:ours
+//   attention_cold/tq:32/tk:152/heads:24/d:128/threads:1/impl:ours
 //   probe/clock , probe/fma_f32 , probe/dpbf16
 #pragma once
 
