@@ -56,9 +56,19 @@ struct ModelConfig {
   int64_t latent_w = 0;       // observation.latent_w
   double shift = 1.0;         // schedule.shift
   std::vector<int> budgets;   // candidate budgets K, ascending
+  // The two AnyStep parts are optional: a plain teacher (the released FastWAM checkpoints) has neither.
+  bool has_interval = true;   // the `interval` section: the student's interval branch (AnyFlow conditioning)
   double interval_gate = 0;   // interval.gate
+  bool has_scheduler = true;  // the `scheduler` and `thresholds` sections, with scheduler.safetensors
   SchedulerConfig scheduler;
   std::map<std::string, Thresholds> thresholds;  // per modality
+  // The `source` object: where the export came from (converter, checkpoint file and sha256, ...), as JSON
+  // text; informational, shown by `wam inspect`, never read by a graph. Empty: none.
+  std::string source;
+
+  // A teacher-only model: the base model alone, no interval branch and no scheduler. Its adapter, if any,
+  // is fused like a student's.
+  bool teacher_only() const { return !has_interval && !has_scheduler; }
 
   int64_t video_tokens() const {
     return (latent_h / video.patch_size[1]) * (latent_w / video.patch_size[2]);

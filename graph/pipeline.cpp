@@ -89,7 +89,10 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
     Graph s = step;
     PassContext local = ctx;  // the per-interval reports are summed below, once
     local.report.clear();
-    run_constant_folding(s, local, {{"t", Tensor::from_f32({1}, {float(interval.t)})}, {"r", Tensor::from_f32({1}, {float(interval.r)})}});
+    TensorMap bind = {{"t", Tensor::from_f32({1}, {float(interval.t)})}};
+    // A teacher's step never reads r (no interval branch), and the passes before have dropped the input.
+    if (const ValueId id = s.find("r"); id >= 0 && s.value(id).role == Role::Input) bind["r"] = Tensor::from_f32({1}, {float(interval.r)});
+    run_constant_folding(s, local, bind);
     run_dead_code_elimination(s, local);
     run_cse(s, local);
     run_fusion(s, local);
@@ -99,10 +102,12 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
       for (const auto& [key, value] : local.report) ctx.report["step." + key] = value;
     m.steps.push_back(std::move(s));
   }
-  // 5. The scheduler.
+  // 5. The scheduler, if the model has one (a teacher-only model has not: its graph stays empty).
   m.scheduler = graphs.scheduler;
-  run_cse(m.scheduler, ctx);
-  run_fusion(m.scheduler, ctx);
+  if (config.has_scheduler) {
+    run_cse(m.scheduler, ctx);
+    run_fusion(m.scheduler, ctx);
+  }
 
   // 6. The teacher, from the same weights: hoisted and fused, with t left as an input.
   if (options.keep_lora && teacher) {

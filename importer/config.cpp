@@ -1,5 +1,6 @@
 #include "importer/config.h"
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -111,9 +112,10 @@ void read_expert(const Fields& f, ExpertConfig& e) {
 
 ModelConfig parse(const json& root) {
   const Fields top(root, "");
-  // `synth` is what `wam synth` records about how it made the export; informational only.
+  // `synth` is what `wam synth` records about how it made the export, `source` what a converter records about
+  // the checkpoint it read (scripts/import-fastwam); both informational only.
   top.only({"format", "format_version", "family", "video", "action", "context", "observation", "schedule", "budgets",
-            "interval", "scheduler", "thresholds", "synth"});
+            "interval", "scheduler", "thresholds", "source", "synth"});
   ModelConfig c;
   if (top.string("format") != "anystep-wam-export") fail("format: expected \"anystep-wam-export\", got ", Fields::shown(top.get("format")));
   if (top.positive_int("format_version") != kFormatVersion)
@@ -186,34 +188,56 @@ ModelConfig parse(const json& root) {
   } else {
     for (int k = 1; k <= 10; ++k) c.budgets.push_back(k);
   }
-  top.object("interval").only({"gate"});
-  c.interval_gate = top.object("interval").number("gate", 0.0, 1.0);
+  // The interval branch and the scheduler are optional (a plain teacher has neither); thresholds belong to the
+  // scheduler and come with it.
+  c.has_interval = top.has("interval");
+  if (c.has_interval) {
+    top.object("interval").only({"gate"});
+    c.interval_gate = top.object("interval").number("gate", 0.0, 1.0);
+  }
+  c.has_scheduler = top.has("scheduler");
+  if (!c.has_scheduler) {
+    if (top.has("thresholds")) fail("thresholds: given without a scheduler section (the thresholds are the scheduler's)");
+  } else {
+    const Fields s = top.object("scheduler");
+    s.only({"width", "layers", "heads", "ffn", "modalities"});
+    c.scheduler.width = s.positive_int("width");
+    c.scheduler.layers = s.positive_int("layers", kMaxLayers);
+    c.scheduler.heads = s.positive_int("heads");
+    c.scheduler.ffn = s.positive_int("ffn");
+    if (c.scheduler.width % c.scheduler.heads)
+      fail("scheduler.heads: ", c.scheduler.heads, " does not divide scheduler.width ", c.scheduler.width);
+    const json& modalities = s.get("modalities");
+    if (!modalities.is_array() || modalities.empty()) fail("scheduler.modalities: expected a non-empty array of strings, got ", Fields::shown(modalities));
+    std::set<std::string> seen;
+    for (const json& m : modalities) {
+      if (!m.is_string()) fail("scheduler.modalities: expected strings, got ", Fields::shown(m));
+      if (!seen.insert(m.get<std::string>()).second) fail("scheduler.modalities: \"", m.get<std::string>(), "\" listed twice");
+      c.scheduler.modalities.push_back(m.get<std::string>());
+    }
 
-  const Fields s = top.object("scheduler");
-  s.only({"width", "layers", "heads", "ffn", "modalities"});
-  c.scheduler.width = s.positive_int("width");
-  c.scheduler.layers = s.positive_int("layers", kMaxLayers);
-  c.scheduler.heads = s.positive_int("heads");
-  c.scheduler.ffn = s.positive_int("ffn");
-  if (c.scheduler.width % c.scheduler.heads)
-    fail("scheduler.heads: ", c.scheduler.heads, " does not divide scheduler.width ", c.scheduler.width);
-  const json& modalities = s.get("modalities");
-  if (!modalities.is_array() || modalities.empty()) fail("scheduler.modalities: expected a non-empty array of strings, got ", Fields::shown(modalities));
-  std::set<std::string> seen;
-  for (const json& m : modalities) {
-    if (!m.is_string()) fail("scheduler.modalities: expected strings, got ", Fields::shown(m));
-    if (!seen.insert(m.get<std::string>()).second) fail("scheduler.modalities: \"", m.get<std::string>(), "\" listed twice");
-    c.scheduler.modalities.push_back(m.get<std::string>());
+    const Fields thresholds = top.object("thresholds");
+    for (const std::string& m : c.scheduler.modalities) {
+      const Fields t = thresholds.object(m);
+      t.only({"easy", "hard"});
+      c.thresholds[m] = {t.number("easy", 0.0, 1.0), t.number("hard", 0.0, 1.0)};
+    }
+    for (const auto& [key, value] : thresholds.raw().items())
+      if (!seen.count(key)) fail("thresholds.", key, ": not a modality in scheduler.modalities");
   }
 
-  const Fields thresholds = top.object("thresholds");
-  for (const std::string& m : c.scheduler.modalities) {
-    const Fields t = thresholds.object(m);
-    t.only({"easy", "hard"});
-    c.thresholds[m] = {t.number("easy", 0.0, 1.0), t.number("hard", 0.0, 1.0)};
+  if (top.has("source")) {
+    // Provenance: a flat object of strings, numbers, booleans, nulls and arrays of those, kept as written.
+    const json& source = top.get("source");
+    if (!source.is_object()) fail("source: expected an object, got ", Fields::shown(source));
+    auto scalar = [](const json& v) { return v.is_string() || v.is_number() || v.is_boolean() || v.is_null(); };
+    for (const auto& [key, value] : source.items()) {
+      bool ok = scalar(value);
+      if (value.is_array()) ok = std::all_of(value.begin(), value.end(), scalar);
+      if (!ok) fail("source.", key, ": expected a string, number, boolean, null or an array of those, got ", Fields::shown(value));
+    }
+    c.source = source.dump();
   }
-  for (const auto& [key, value] : thresholds.raw().items())
-    if (!seen.count(key)) fail("thresholds.", key, ": not a modality in scheduler.modalities");
   return c;
 }
 
@@ -245,8 +269,6 @@ std::string config_to_json(const ModelConfig& c) {
   json action = expert(c.action);
   action["action_dim"] = c.action.action_dim;
   action["horizon"] = c.action.horizon;
-  json thresholds = json::object();
-  for (const auto& [m, t] : c.thresholds) thresholds[m] = {{"easy", t.easy}, {"hard", t.hard}};
   json root = {{"format", "anystep-wam-export"},
                {"format_version", kFormatVersion},
                {"family", c.family},
@@ -255,11 +277,16 @@ std::string config_to_json(const ModelConfig& c) {
                {"context", {{"text_len", c.text_len}, {"proprio_dim", c.proprio_dim}}},
                {"observation", {{"latent_h", c.latent_h}, {"latent_w", c.latent_w}}},
                {"schedule", {{"shift", c.shift}}},
-               {"budgets", c.budgets},
-               {"interval", {{"gate", c.interval_gate}}},
-               {"scheduler", {{"width", c.scheduler.width}, {"layers", c.scheduler.layers}, {"heads", c.scheduler.heads},
-                              {"ffn", c.scheduler.ffn}, {"modalities", c.scheduler.modalities}}},
-               {"thresholds", thresholds}};
+               {"budgets", c.budgets}};
+  if (c.has_interval) root["interval"] = {{"gate", c.interval_gate}};
+  if (c.has_scheduler) {
+    json thresholds = json::object();
+    for (const auto& [m, t] : c.thresholds) thresholds[m] = {{"easy", t.easy}, {"hard", t.hard}};
+    root["scheduler"] = {{"width", c.scheduler.width}, {"layers", c.scheduler.layers}, {"heads", c.scheduler.heads},
+                         {"ffn", c.scheduler.ffn}, {"modalities", c.scheduler.modalities}};
+    root["thresholds"] = thresholds;
+  }
+  if (!c.source.empty()) root["source"] = json::parse(c.source);
   return root.dump(2) + "\n";
 }
 

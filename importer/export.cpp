@@ -114,6 +114,45 @@ GateStats parse_gate(const json& g, int64_t action_dim) {
   return s;
 }
 
+// The adapter of an export (docs/export-format.md): its projections become side paths, its modules_to_save
+// (the interval embedding) weights; every projection target_modules selects must carry an adapter.
+void load_adapter(Export& ex, const fs::path& dir, const AdapterTargets& targets, std::map<std::string, ProvidedTensor>& provided) {
+  ex.adapter = read_adapter(dir / "adapter", targets, &fastwam_canonical_name);
+  const std::string adapter_file = (dir / "adapter" / "adapter_model.safetensors").string();
+  for (const auto& [name, t] : ex.adapter.saved) {
+    check_float(t, name, adapter_file);
+    provided[name] = {t.shape(), adapter_file};
+    ex.weights[name] = t;
+  }
+  // Every projection target_modules selects must carry an adapter: a file that lacks some is incomplete.
+  std::vector<std::string> unadapted;
+  for (const auto& target : targets.projections) {
+    const std::string& projection = target.first;  // not a structured binding: clang 14 cannot capture one
+    if (!adapter_targets_module(ex.adapter.config, projection)) continue;
+    ++ex.lora_expected;
+    const bool found = std::any_of(ex.adapter.lora.begin(), ex.adapter.lora.end(),
+                                   [&](const LoraAdapter& a) { return a.projection == projection; });
+    if (!found) unadapted.push_back(projection);
+  }
+  if (!unadapted.empty() && !ex.adapter.config.target_modules.empty()) {
+    std::string list;
+    for (size_t i = 0; i < unadapted.size() && i < 20; ++i) list += "\n    " + unadapted[i];
+    if (unadapted.size() > 20) list += cat("\n    ... and ", unadapted.size() - 20, " more");
+    fail(adapter_file, ": target_modules selects ", ex.lora_expected, " projections but ", unadapted.size(),
+         " have no adapter:", list);
+  }
+  if (ex.adapter.config.target_modules.empty()) ex.lora_expected = static_cast<int64_t>(ex.adapter.lora.size());
+
+  for (const LoraAdapter& a : ex.adapter.lora) {
+    check_float(a.down, a.projection + " (lora down)", adapter_file);
+    check_float(a.up, a.projection + " (lora up)", adapter_file);
+    ex.lora[a.projection] = LoraSpec{a.rank(), a.scale, a.bias_delta.defined()};
+    ex.weights[lora_down_name(a.projection)] = a.down;
+    ex.weights[lora_up_name(a.projection)] = a.up;
+    if (a.bias_delta.defined()) ex.weights[lora_bias_name(a.projection)] = a.bias_delta;
+  }
+}
+
 }  // namespace
 
 std::vector<std::vector<int>> robotwin_gate_arms() { return {{0, 1, 2, 3, 4, 5}, {7, 8, 9, 10, 11, 12}}; }
@@ -234,7 +273,7 @@ Export load_export(const fs::path& dir) {
   ex.weight_naming = renamed == 0 ? "fastwam" : "diffusers";
 
   // What the base graphs need; what the base files lack must come from the adapter's modules_to_save.
-  const ModelGraphs base = build_fastwam(c, FastWamOptions{{}, true});
+  const ModelGraphs base = build_fastwam(c, FastWamOptions{{}, c.has_interval});
   const auto required = weights_of({&base.prologue, &base.step});
   AdapterTargets targets;
   for (const Graph* g : {&base.prologue, &base.step})
@@ -249,57 +288,31 @@ Export load_export(const fs::path& dir) {
   for (const auto& [name, shape] : required)
     if (!provided.count(name)) targets.saved[name] = shape;
 
-  require_file(dir / "adapter" / "adapter_model.safetensors", "the LoRA adapter");
-  ex.adapter = read_adapter(dir / "adapter", targets, &fastwam_canonical_name);
-  const std::string adapter_file = (dir / "adapter" / "adapter_model.safetensors").string();
-  for (const auto& [name, t] : ex.adapter.saved) {
-    check_float(t, name, adapter_file);
-    provided[name] = {t.shape(), adapter_file};
-    ex.weights[name] = t;
+  // The LoRA adapter is optional (a plain teacher has none); a directory that is there must be complete.
+  if (fs::exists(dir / "adapter")) {
+    require_file(dir / "adapter" / "adapter_model.safetensors", "the LoRA adapter");  // read_adapter names a missing config
+    load_adapter(ex, dir, targets, provided);
   }
   check_tensor_set(required, provided, dir.string());
 
-  // Every projection target_modules selects must carry an adapter: a file that lacks some is incomplete.
-  std::vector<std::string> unadapted;
-  for (const auto& target : targets.projections) {
-    const std::string& projection = target.first;  // not a structured binding: clang 14 cannot capture one
-    if (!adapter_targets_module(ex.adapter.config, projection)) continue;
-    ++ex.lora_expected;
-    const bool found = std::any_of(ex.adapter.lora.begin(), ex.adapter.lora.end(),
-                                   [&](const LoraAdapter& a) { return a.projection == projection; });
-    if (!found) unadapted.push_back(projection);
+  // Scheduler: with the config's scheduler section, and only then.
+  if (c.has_scheduler) {
+    require_file(dir / "scheduler.safetensors", "the risk-benefit scheduler");
+    const SafetensorsFile sched = SafetensorsFile::open(dir / "scheduler.safetensors");
+    std::map<std::string, ProvidedTensor> sched_provided;
+    for (const auto& e : sched.entries()) {
+      Tensor t = sched.tensor(e.name);
+      check_float(t, e.name, sched.path().string());
+      sched_provided[e.name] = {e.shape, sched.path().string()};
+      ex.scheduler_weights[e.name] = t;
+    }
+    check_tensor_set(weights_of({&base.scheduler}), sched_provided, sched.path().string());
+    for (const auto& [name, t] : ex.scheduler_weights)
+      if (ex.weights.count(name)) fail(sched.path().string(), ": tensor '", name, "' has the name of a model weight");
+  } else if (fs::exists(dir / "scheduler.safetensors")) {
+    fail((dir / "scheduler.safetensors").string(), ": present, but config.json has no scheduler section (a model without a "
+         "scheduler has neither; add the section or remove the file)");
   }
-  if (!unadapted.empty() && !ex.adapter.config.target_modules.empty()) {
-    std::string list;
-    for (size_t i = 0; i < unadapted.size() && i < 20; ++i) list += "\n    " + unadapted[i];
-    if (unadapted.size() > 20) list += cat("\n    ... and ", unadapted.size() - 20, " more");
-    fail(adapter_file, ": target_modules selects ", ex.lora_expected, " projections but ", unadapted.size(),
-         " have no adapter:", list);
-  }
-  if (ex.adapter.config.target_modules.empty()) ex.lora_expected = static_cast<int64_t>(ex.adapter.lora.size());
-
-  for (const LoraAdapter& a : ex.adapter.lora) {
-    check_float(a.down, a.projection + " (lora down)", adapter_file);
-    check_float(a.up, a.projection + " (lora up)", adapter_file);
-    ex.lora[a.projection] = LoraSpec{a.rank(), a.scale, a.bias_delta.defined()};
-    ex.weights[lora_down_name(a.projection)] = a.down;
-    ex.weights[lora_up_name(a.projection)] = a.up;
-    if (a.bias_delta.defined()) ex.weights[lora_bias_name(a.projection)] = a.bias_delta;
-  }
-
-  // Scheduler.
-  require_file(dir / "scheduler.safetensors", "the risk-benefit scheduler");
-  const SafetensorsFile sched = SafetensorsFile::open(dir / "scheduler.safetensors");
-  std::map<std::string, ProvidedTensor> sched_provided;
-  for (const auto& e : sched.entries()) {
-    Tensor t = sched.tensor(e.name);
-    check_float(t, e.name, sched.path().string());
-    sched_provided[e.name] = {e.shape, sched.path().string()};
-    ex.scheduler_weights[e.name] = t;
-  }
-  check_tensor_set(weights_of({&base.scheduler}), sched_provided, sched.path().string());
-  for (const auto& [name, t] : ex.scheduler_weights)
-    if (ex.weights.count(name)) fail(sched.path().string(), ": tensor '", name, "' has the name of a model weight");
 
   require_file(dir / "stats.json", "the normalization statistics");
   ex.stats = parse_stats(read_text(dir / "stats.json"), (dir / "stats.json").string(), c.proprio_dim, c.action.action_dim);

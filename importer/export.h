@@ -1,5 +1,7 @@
 // An export directory (docs/export-format.md), imported and validated as a whole: config, base weights
 // (single file or HF shards, FastWAM or diffusers names), LoRA adapter, scheduler and normalization stats.
+// The adapter and the scheduler are optional: a teacher-only export (the released FastWAM checkpoints) has
+// neither, and its config no interval, scheduler or thresholds section.
 // Every tensor a graph needs must be present with exactly the right shape and every tensor in the files must
 // be used; otherwise the import fails listing what is missing, misshapen or unused.
 #pragma once
@@ -45,18 +47,19 @@ struct Export {
   std::filesystem::path dir;
   ModelConfig config;
   NormStats stats;
-  Adapter adapter;
+  Adapter adapter;            // empty without an adapter/ directory
   LoraMap lora;               // what the graph builder needs to place the side paths
   int64_t lora_expected = 0;  // base projections adapter_config's target_modules selects (all must be adapted)
   TensorMap weights;          // every weight of the denoiser graphs, by canonical / engine name (borrowed views)
-  TensorMap scheduler_weights;
+  TensorMap scheduler_weights;  // empty for a model without a scheduler
   std::vector<std::filesystem::path> weight_files;  // base files, for reporting
   std::string weight_naming;  // "fastwam", or "diffusers" if any name needed mapping
 
   // The denoiser's and the scheduler's weights in one map (their names never collide: checked at load).
   TensorMap all_weights() const;
 
-  // Graphs: the student (adapters + interval branch) and the teacher (neither).
+  // Graphs: the student (adapters + interval branch, where the export has them) and the teacher (neither).
+  // For a teacher-only export the two are the same model.
   ModelGraphs student_graphs() const;
   ModelGraphs teacher_graphs() const;
 };

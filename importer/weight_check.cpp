@@ -90,8 +90,8 @@ WeightCheck check_weights_finite(const std::vector<std::filesystem::path>& files
 
 std::vector<std::filesystem::path> export_weight_files(const Export& ex) {
   std::vector<std::filesystem::path> files = ex.weight_files;
-  files.push_back(ex.dir / "adapter" / "adapter_model.safetensors");
-  files.push_back(ex.dir / "scheduler.safetensors");
+  if (std::filesystem::exists(ex.dir / "adapter")) files.push_back(ex.dir / "adapter" / "adapter_model.safetensors");
+  if (ex.config.has_scheduler) files.push_back(ex.dir / "scheduler.safetensors");
   return files;
 }
 

@@ -3,6 +3,7 @@
 
 #include "base/error.h"
 #include "runtime/engine_runner.h"
+#include "runtime/policy.h"
 
 namespace wam {
 
@@ -31,6 +32,9 @@ Model::Model(std::shared_ptr<const EngineModel> engine) : engine_(std::move(engi
   for (int k : engine_->bundle().manifest().at("budgets")) info_.compiled_budgets.push_back(k);
   info_.modalities = c.scheduler.modalities;
   info_.has_gate = engine_->bundle().stats().gate.has_value();
+  info_.has_scheduler = c.has_scheduler;
+  info_.teacher_only = c.teacher_only();
+  info_.default_policy = default_policy(c, info_.compiled_budgets).name();
   info_.isa = kernels::isa_name(engine_->isa());
   info_.threads = engine_->threads();
 }

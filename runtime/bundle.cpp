@@ -125,6 +125,11 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   const Export ex = load_export(export_dir);
   say(cat("imported ", export_dir.string(), ": ", ex.weights.size() + ex.scheduler_weights.size(), " tensors, LoRA ",
           ex.adapter.lora.size(), " of ", ex.lora_expected, " projections"));
+  if (ex.config.teacher_only())
+    say("a teacher-only model (no interval branch, no scheduler): its base model becomes the prologue and step plans, "
+        "folded per interval; it runs fixed:K, upstream's K-step Euler call");
+  else if (!ex.config.has_scheduler)
+    say("no scheduler: the bundle runs fixed:K and the gate, not adaptive");
   CompileOptions co;
   co.keep_lora = options.keep_lora;
   co.budgets = options.budgets.empty() ? ex.config.budgets : options.budgets;
@@ -141,7 +146,8 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   say(cat("compiled ", m.steps.size(), " step intervals; LoRA applied ", m.report.count("lora.applied") ? m.report.at("lora.applied") : 0));
 
   // Tensors: packed GEMM weights, plain weights, constants (deduplicated by content).
-  std::vector<const Graph*> all_graphs = {&m.prologue, &m.scheduler};
+  std::vector<const Graph*> all_graphs = {&m.prologue};
+  if (ex.config.has_scheduler) all_graphs.push_back(&m.scheduler);
   for (const Graph& s : m.steps) all_graphs.push_back(&s);
   if (m.teacher) all_graphs.push_back(&m.teacher->prologue), all_graphs.push_back(&m.teacher->step);
   const std::set<std::string> packed = gemm_weights(all_graphs);
@@ -222,10 +228,10 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
                    {"intervals", intervals},
                    {"graphs", {{"prologue", graph_to_json(m.prologue, constant_tensor(m.prologue))},
                                {"step", step_graph},
-                               {"step_constants", steps_constants},
-                               {"scheduler", graph_to_json(m.scheduler, constant_tensor(m.scheduler))}}},
+                               {"step_constants", steps_constants}}},
                    {"weights", weight_index},
                    {"report", report}};
+  if (ex.config.has_scheduler) manifest["graphs"]["scheduler"] = graph_to_json(m.scheduler, constant_tensor(m.scheduler));
   if (m.teacher)
     manifest["graphs"]["teacher"] = {{"prologue", graph_to_json(m.teacher->prologue, constant_tensor(m.teacher->prologue))},
                                      {"step", graph_to_json(m.teacher->step, constant_tensor(m.teacher->step))}};
@@ -313,11 +319,16 @@ Bundle Bundle::open(const fs::path& path) {
         return b.file_->tensor(name);
       };
       const json& graphs = m.at("graphs");
-      for (const char* g : {"prologue", "scheduler", "step"}) check_graph_numbers(graphs.at(g), g);
+      for (const char* g : {"prologue", "step"}) check_graph_numbers(graphs.at(g), g);
+      // The scheduler's graph is there exactly when the config has a scheduler.
+      if (graphs.contains("scheduler") != b.config_.has_scheduler)
+        fail(b.config_.has_scheduler ? "the config has a scheduler but the bundle no scheduler graph"
+                                     : "the bundle has a scheduler graph but its config no scheduler");
+      if (b.config_.has_scheduler) check_graph_numbers(graphs.at("scheduler"), "scheduler");
       if (graphs.contains("teacher"))
         for (const char* g : {"prologue", "step"}) check_graph_numbers(graphs.at("teacher").at(g), cat("teacher ", g));
       b.prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("prologue"), constant));
-      b.scheduler_ = std::make_unique<Graph>(graph_from_json(graphs.at("scheduler"), constant));
+      b.scheduler_ = std::make_unique<Graph>(b.config_.has_scheduler ? graph_from_json(graphs.at("scheduler"), constant) : Graph("scheduler"));
       const json& index = graphs.at("step_constants");
       const json& intervals = m.at("intervals");
       if (!index.is_array() || index.size() != intervals.size() || intervals.empty()) fail("step_constants: one entry per interval expected");
@@ -341,7 +352,7 @@ Bundle Bundle::open(const fs::path& path) {
       // What sessions copy in and out, checked against the graphs this config builds.
       const ModelGraphs student = build_fastwam(b.config_, FastWamOptions{{}, true});
       check_interface(*b.prologue_, student.prologue, nullptr, {});
-      check_interface(*b.scheduler_, student.scheduler, nullptr, {"risk", "benefit"});
+      if (b.config_.has_scheduler) check_interface(*b.scheduler_, student.scheduler, nullptr, {"risk", "benefit"});
       for (const Graph& step : b.steps_) check_interface(step, student.step, b.prologue_.get(), {"velocity", "hidden"});
       if (b.teacher_step_) {
         const ModelGraphs teacher = build_fastwam(b.config_, FastWamOptions{{}, false});
@@ -349,7 +360,7 @@ Bundle Bundle::open(const fs::path& path) {
         check_interface(*b.teacher_step_, teacher.step, b.teacher_prologue_.get(), {"velocity", "hidden"});
       }
       // Every weight a graph reads is in the index with the graph's shape.
-      std::vector<const Graph*> all = {b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};
+      std::vector<const Graph*> all = {b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};  // an absent scheduler reads none
       if (b.teacher_step_) all.push_back(b.teacher_prologue_.get()), all.push_back(b.teacher_step_.get());
       for (const Graph* g : all)
         for (ValueId id : g->weights()) {

@@ -4,7 +4,8 @@
 //   wam.format          "anystep-wam-bundle"
 //   wam.format_version  "1"
 //   wam.manifest        JSON: family, config, stats, gemm dtype, budgets, intervals, the compiled graphs
-//                       (prologue, one step structure with a constant index per interval, scheduler, and
+//                       (prologue, one step structure with a constant index per interval, the scheduler
+//                       unless the model has none, and
 //                       with --keep-lora the teacher's prologue and step),
 //                       the weight index (packed or plain, shape) and the compiler's report
 //   wam.manifest_fnv1a  a checksum of the manifest text, so a modified manifest is detected at load
@@ -50,7 +51,8 @@ class Bundle {
   const NormStats& stats() const { return stats_; }
   DType gemm_dtype() const { return gemm_dtype_; }
   const Graph& prologue() const { return *prologue_; }
-  const Graph& scheduler() const { return *scheduler_; }
+  bool has_scheduler() const { return config_.has_scheduler; }
+  const Graph& scheduler() const { return *scheduler_; }  // empty (no nodes) without a scheduler
   const std::vector<Interval>& intervals() const { return intervals_; }
   const Graph& step(size_t interval) const { return steps_.at(interval); }
   // The teacher (bundles converted with --keep-lora): its prologue, and its step with t and r inputs.

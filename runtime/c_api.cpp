@@ -213,6 +213,9 @@ wam_status wam_model_get_info(const wam_model* model, wam_model_info* info) {
     info->has_gate = m.has_gate ? 1 : 0;
     info->isa = m.isa.c_str();
     info->threads = m.threads;
+    info->has_scheduler = m.has_scheduler ? 1 : 0;
+    info->teacher_only = m.teacher_only ? 1 : 0;
+    info->default_policy = m.default_policy.c_str();
   });
 }
 

@@ -88,8 +88,10 @@ std::vector<std::pair<std::string, Tensor>> CallOutputs::tensors() const {
     t.mutable_data_as<int32_t>()[0] = value;
     return t;
   };
-  return {{"action", action}, {"action_normalized", action_normalized}, {"preview", preview}, {"risk", risk},
-          {"benefit", benefit}, {"budget", i32(view.budget)}, {"evaluations", i32(view.evaluations)}};
+  std::vector<std::pair<std::string, Tensor>> out = {{"action", action}, {"action_normalized", action_normalized}, {"preview", preview}};
+  if (risk.numel() > 0) out.insert(out.end(), {{"risk", risk}, {"benefit", benefit}});  // a model without a scheduler has none
+  out.insert(out.end(), {{"budget", i32(view.budget)}, {"evaluations", i32(view.evaluations)}});
+  return out;
 }
 
 Inputs input_views(const CallInputs& in) {

@@ -6,6 +6,7 @@
 
 #include "base/error.h"
 #include "engine/profiler.h"
+#include "runtime/policy.h"
 
 namespace wam {
 
@@ -19,7 +20,7 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
   model->weights_ = std::make_unique<WeightStorePacked>(b.plain_weights(), b.gemm_dtype(), &b.packed_weights());
   PlanOptions po{b.gemm_dtype(), model->isa_, options.threads, {}};
   model->prologue_ = Plan::build(b.prologue(), *model->weights_, po);
-  model->scheduler_ = Plan::build(b.scheduler(), *model->weights_, po);
+  if (b.has_scheduler()) model->scheduler_ = Plan::build(b.scheduler(), *model->weights_, po);
   for (const auto& [name, slot] : model->prologue_->outputs()) po.external_inputs.push_back(name);
   for (size_t i = 0; i < b.intervals().size(); ++i) model->steps_.push_back(Plan::build(b.step(i), *model->weights_, po));
   if (b.has_teacher()) {
@@ -29,6 +30,11 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
     model->teacher_step_ = Plan::build(b.teacher_step(), *model->weights_, to);
   }
   return model;
+}
+
+const Plan& EngineModel::scheduler() const {
+  if (!scheduler_) fail(bundle_.path().string(), ": has no scheduler (", no_scheduler_reason(config()), ")");
+  return *scheduler_;
 }
 
 const Plan& EngineModel::teacher_prologue() const {
@@ -54,7 +60,7 @@ size_t EngineModel::interval_index(double t, double r) const {
 }
 
 EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(std::move(model)), pool_(model_->threads()) {
-  size_t arena = 0, scratch = model_->scheduler().scratch_floats_per_thread();
+  size_t arena = 0, scratch = model_->has_scheduler() ? model_->scheduler().scratch_floats_per_thread() : 0;
   for (size_t i = 0; i < model_->step_count(); ++i) {
     arena = std::max(arena, model_->step(i).arena_bytes());
     scratch = std::max(scratch, model_->step(i).scratch_floats_per_thread());
@@ -62,7 +68,7 @@ EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(
   scratch = std::max(scratch, model_->prologue().scratch_floats_per_thread());
   context_.reserve(model_->prologue().arena_bytes(), scratch * size_t(pool_.threads()));
   work_.reserve(arena, scratch * size_t(pool_.threads()));
-  scheduler_.reserve(model_->scheduler().arena_bytes(), scratch * size_t(pool_.threads()));
+  if (model_->has_scheduler()) scheduler_.reserve(model_->scheduler().arena_bytes(), scratch * size_t(pool_.threads()));
   // Every step plan has the same structure, so one table of external addresses serves them all.
   const Plan& step = model_->step(0);
   for (const std::string& name : step.external_inputs())
@@ -75,8 +81,10 @@ EngineSession::~EngineSession() = default;
 
 void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions& options) {
   profiler_ = options.profiler;
-  static constexpr const char* kCallName[] = {"adaptive", "fixed", "gate"};  // names must outlive the profiler
-  ProfileScope call(profiler_, ProfileKind::call, kCallName[int(options.policy.kind)]);
+  // Indexed by Policy::Kind, the model's default resolved; names must outlive the profiler.
+  static constexpr const char* kCallName[] = {"default", "adaptive", "fixed", "gate"};
+  const Policy::Kind kind = options.policy.kind == Policy::Kind::model_default ? runner_->default_policy().kind : options.policy.kind;
+  ProfileScope call(profiler_, ProfileKind::call, kCallName[int(kind)]);
   try {
     runner_->run(inputs, outputs, options);
   } catch (...) {

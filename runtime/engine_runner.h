@@ -33,7 +33,8 @@ class EngineModel {
   kernels::Isa isa() const { return isa_; }
   int threads() const { return threads_; }
   const Plan& prologue() const { return *prologue_; }
-  const Plan& scheduler() const { return *scheduler_; }
+  bool has_scheduler() const { return scheduler_ != nullptr; }
+  const Plan& scheduler() const;  // throws wam::Error for a model without a scheduler
   const Plan& step(size_t interval) const { return *steps_.at(interval); }
   bool has_teacher() const { return teacher_step_ != nullptr; }
   const Plan& teacher_prologue() const;  // throw wam::Error for a bundle without a teacher

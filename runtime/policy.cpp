@@ -7,6 +7,7 @@
 namespace wam {
 
 Policy Policy::parse(std::string_view text) {
+  if (text == "default") return {Kind::model_default, 0};
   if (text == "adaptive") return {Kind::adaptive, 0};
   if (text == "gate") return {Kind::gate, 0};
   constexpr std::string_view prefix = "fixed:";
@@ -18,11 +19,12 @@ Policy Policy::parse(std::string_view text) {
     if (ec != std::errc() || end != last || budget < 1) fail("'", text, "' is not fixed:K with an integer K >= 1");
     return {Kind::fixed, budget};
   }
-  fail("unknown policy '", text, "' (expected adaptive, fixed:K or gate)");
+  fail("unknown policy '", text, "' (expected default, adaptive, fixed:K or gate)");
 }
 
 std::string Policy::name() const {
   switch (kind) {
+    case Kind::model_default: return "default";
     case Kind::adaptive: return "adaptive";
     case Kind::gate: return "gate";
     case Kind::fixed: return "fixed:" + std::to_string(budget);
@@ -61,6 +63,16 @@ std::vector<Thresholds> modality_thresholds(const ModelConfig& config) {
     out.push_back(it->second);
   }
   return out;
+}
+
+Policy default_policy(const ModelConfig& config, const std::vector<int>& runnable) {
+  if (config.has_scheduler) return {Policy::Kind::adaptive, 0};
+  return {Policy::Kind::fixed, runnable.empty() ? config.budgets.back() : runnable.back()};
+}
+
+std::string no_scheduler_reason(const ModelConfig& config) {
+  return config.teacher_only() ? "a teacher-only model: the base model alone, as the released FastWAM checkpoints"
+                               : "its export has no scheduler section and no scheduler.safetensors";
 }
 
 }  // namespace wam

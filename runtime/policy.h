@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "graph/model_config.h"
@@ -23,5 +24,12 @@ BudgetChoice select_budget(const float* risk, const float* benefit, const std::v
 
 // The thresholds of `config` in the order of config.scheduler.modalities (throws wam::Error if one is missing).
 std::vector<Thresholds> modality_thresholds(const ModelConfig& config);
+
+// What Policy::Kind::model_default runs: adaptive with a scheduler, else fixed:K with K the largest of
+// `runnable` (the budgets whose schedules the model can run, ascending; the config's last if none).
+Policy default_policy(const ModelConfig& config, const std::vector<int>& runnable);
+
+// Why a model has no scheduler, for the errors of the adaptive policy ("a teacher-only model: ...").
+std::string no_scheduler_reason(const ModelConfig& config);
 
 }  // namespace wam

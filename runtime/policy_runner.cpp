@@ -41,6 +41,10 @@ PolicyRunner::PolicyRunner(Denoiser& model) : model_(model), config_(model.confi
     s.complete = s.recycled && (budget == 1 || model.has_interval(1.0, s.sigma[1]));
     schedules_.push_back(std::move(s));
   }
+  std::vector<int> runnable;
+  for (const Schedule& s : schedules_)
+    if (s.recycled) runnable.push_back(s.budget);
+  default_policy_ = wam::default_policy(c, runnable);
 }
 
 const PolicyRunner::Schedule* PolicyRunner::schedule(int budget) const {
@@ -134,9 +138,15 @@ int PolicyRunner::choose(const Inputs& in, Outputs& out, const RunOptions& o, do
   return largest_fitting(decision.budget);
 }
 
-void PolicyRunner::run(const Inputs& in, Outputs& out, const RunOptions& o) {
+void PolicyRunner::run(const Inputs& in, Outputs& out, const RunOptions& options) {
   const ModelConfig& c = config_;
+  RunOptions o = options;
+  if (o.policy.kind == Policy::Kind::model_default) o.policy = default_policy_;
+  if (o.policy.kind == Policy::Kind::adaptive && !c.has_scheduler)
+    fail("adaptive policy: this model has no scheduler (", no_scheduler_reason(c), "); run fixed:K, or leave the policy ",
+         "out for the model's default, ", default_policy_.name());
   check_call(c, in, out, o);
+  out.policy = o.policy;
   const auto start = Clock::now();
   out.step_ms.clear();
   out.evaluations = 0;

@@ -19,6 +19,9 @@ class PolicyRunner {
  public:
   explicit PolicyRunner(Denoiser& model);
   void run(const Inputs& inputs, Outputs& outputs, const RunOptions& options);
+  // What Policy::Kind::model_default runs on this model: adaptive with a scheduler, else fixed:K with K the
+  // largest budget this model can run (its schedule's intervals all compiled).
+  const Policy& default_policy() const { return default_policy_; }
 
  private:
   struct Schedule {
@@ -36,6 +39,7 @@ class PolicyRunner {
   const ModelConfig& config_;
   std::vector<Thresholds> thresholds_;
   std::vector<Schedule> schedules_;  // one per config budget
+  Policy default_policy_;
   std::vector<float> state_normalized_, u_, hidden_, preview_, x_, risk_, benefit_, probe_;
   std::vector<unsigned char> allowed_;  // [B] scratch for the deadline filter
   GateMetric gate_;

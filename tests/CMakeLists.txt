@@ -92,6 +92,11 @@ wam_test(session_test
   SOURCES runtime/session_test.cpp
   LIBS wam_runtime)
 
+# Teacher-only models (no adapter, interval branch or scheduler): import, compile, fixed:K = Euler, the APIs.
+wam_test(teacher_only_test
+  SOURCES runtime/teacher_only_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+
 # The C ABI (include/wam/wam.h, runtime/c_api.cpp), called from C++ the way a C caller would.
 wam_test(c_api_test
   SOURCES runtime/c_api_test.cpp

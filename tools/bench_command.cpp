@@ -13,6 +13,7 @@
 #include "base/error.h"
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
+#include "runtime/policy.h"
 #include "tools/bench_plot.h"
 #include "tools/budget_list.h"
 #include "tools/commands.h"
@@ -49,7 +50,9 @@ Command add_bench_command(CLI::App& app) {
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb)")->required();
   cmd->add_option("--budgets", a->budgets, "fixed budgets to time: a list and/or ranges, e.g. 1-10 or 1,2,4,10")->default_val("1-10");
-  cmd->add_option("--policy", a->policies, "policies to time over varied inputs: adaptive,gate (default: both; gate only if the bundle has its ECDFs)");
+  cmd->add_option("--policy", a->policies,
+                  "policies to time over varied inputs: adaptive,gate (default: both; adaptive only if the bundle has a "
+                  "scheduler, gate only if it has its ECDFs)");
   cmd->add_option("--calls", a->calls, "timed calls per row")->default_val(20);
   cmd->add_option("--warmup", a->warmup, "untimed calls first, per row")->default_val(3);
   cmd->add_option("--threads", a->threads, "threads of the engine's pool");
@@ -76,13 +79,18 @@ Command add_bench_command(CLI::App& app) {
     for (int k : parse_budget_list(a->budgets)) rows.push_back({Policy::Kind::fixed, k});
     const bool has_gate = model->bundle().stats().has_gate();
     if (a->policies.empty()) {
-      rows.push_back({Policy::Kind::adaptive, 0});
+      if (config.has_scheduler) rows.push_back({Policy::Kind::adaptive, 0});
+      else std::cerr << "adaptive: not timed, " << a->model << " has no scheduler (" << no_scheduler_reason(config) << ")\n";
       if (has_gate) rows.push_back({Policy::Kind::gate, 0});
       else std::cerr << "gate: not timed, " << a->model << " has no gate ECDFs (stats.json's gate section)\n";
     } else {
       for (size_t pos = 0; pos <= a->policies.size();) {
         const size_t comma = std::min(a->policies.find(',', pos), a->policies.size());
-        rows.push_back(with_context("--policy", [&] { return Policy::parse(a->policies.substr(pos, comma - pos)); }));
+        Policy policy = with_context("--policy", [&] { return Policy::parse(a->policies.substr(pos, comma - pos)); });
+        if (policy.kind == Policy::Kind::model_default) policy = default_policy(config, model->bundle().manifest().at("budgets").get<std::vector<int>>());
+        if (policy.kind == Policy::Kind::adaptive && !config.has_scheduler)
+          fail("--policy: adaptive needs a scheduler; ", a->model, " has none (", no_scheduler_reason(config), ")");
+        rows.push_back(policy);
         pos = comma + 1;
       }
     }

@@ -7,6 +7,7 @@
 #include "importer/export.h"
 #include "importer/safetensors.h"
 #include "runtime/engine_runner.h"
+#include "runtime/policy.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -31,6 +32,20 @@ json graph_json(const Graph& g) {
   const GraphStats s = graph_stats(g);
   return {{"nodes", s.nodes}, {"inputs", s.inputs}, {"weights", s.weights}, {"parameters", s.weight_elements},
           {"constants", s.constants}, {"outputs", s.outputs}};
+}
+
+// What kind of model this is and where it came from: a teacher-only model runs fixed:K only.
+json model_json(const ModelConfig& c, size_t lora_applied, const std::vector<int>& budgets) {
+  const std::string kind = c.teacher_only() ? (lora_applied ? "teacher-only (base model with a fused LoRA; no interval branch, no scheduler)"
+                                                            : "teacher-only (the base model alone: no adapter, interval branch or scheduler)")
+                           : c.has_scheduler ? "AnyStep student with a scheduler"
+                                             : "AnyStep student without a scheduler";
+  return {{"kind", kind},
+          {"teacher_only", c.teacher_only()},
+          {"interval_branch", c.has_interval},
+          {"scheduler", c.has_scheduler},
+          {"default_policy", default_policy(c, budgets).name()},
+          {"source", c.source.empty() ? json(nullptr) : json::parse(c.source)}};
 }
 
 json inspect_export(const fs::path& dir) {
@@ -60,8 +75,10 @@ json inspect_export(const fs::path& dir) {
           {"lora", {{"naming", ex.adapter.naming}, {"rank", ac.r}, {"alpha", ac.lora_alpha}, {"use_rslora", ac.use_rslora},
                     {"applied", ex.adapter.lora.size()}, {"expected", ex.lora_expected}}},
           {"budgets", ex.config.budgets},
-          {"graphs", {{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)},
-                      {"scheduler", graph_json(graphs.scheduler)}}}};
+          {"model", model_json(ex.config, ex.adapter.lora.size(), ex.config.budgets)},
+          {"graphs", ex.config.has_scheduler ? json{{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)},
+                                                    {"scheduler", graph_json(graphs.scheduler)}}
+                                             : json{{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)}}}};
 }
 
 json plan_json(const Plan& p, const Graph& g) {
@@ -82,12 +99,15 @@ json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
   }
   const kernels::KernelTable& k = model->prologue().kernels();
   const json& report = m.at("report");
+  json plans = {{"prologue", plan_json(model->prologue(), b.prologue())}, {"step", steps}};
+  if (model->has_scheduler()) plans["scheduler"] = plan_json(model->scheduler(), b.scheduler());
   return {{"path", path.string()},
           {"kind", "bundle"},
           {"family", m.at("family")},
           {"file_size", b.file_size()},
           {"gemm_dtype", m.at("gemm_dtype")},
           {"budgets", m.at("budgets")},
+          {"model", model_json(b.config(), m.at("lora").at("applied").get<size_t>(), m.at("budgets").get<std::vector<int>>())},
           {"lora", m.at("lora")},
           {"isa", std::string(kernels::isa_name(model->isa()))},
           {"kernels", {{"f32_gemm", k.f32_gemm_name}, {"bf16_gemm", k.bf16_gemm_name}, {"attention", k.attention_name}}},
@@ -96,8 +116,7 @@ json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
           {"folded_constants", {{"tensors", report.at("constants")}, {"bytes", report.at("constant_bytes")}}},
           {"step_flops_before_compilation", report.at("step_flops_before")},
           {"report", report},
-          {"plans", {{"prologue", plan_json(model->prologue(), b.prologue())}, {"step", steps},
-                     {"scheduler", plan_json(model->scheduler(), b.scheduler())}}}};
+          {"plans", plans}};
 }
 
 json inspect_file(const fs::path& path) {
@@ -111,6 +130,20 @@ json inspect_file(const fs::path& path) {
   }
   return {{"path", path.string()}, {"kind", "safetensors"}, {"file_size", file.file_size()}, {"metadata", file.metadata()},
           {"elements", elements}, {"tensors", tensors}};
+}
+
+// The model line (and its provenance) of an export or a bundle.
+void print_model(const json& j) {
+  const json& m = j["model"];
+  std::cout << "  model: " << m["kind"].get<std::string>() << "; default policy " << m["default_policy"].get<std::string>();
+  if (!m["scheduler"].get<bool>()) std::cout << " (adaptive cannot run: no scheduler)";
+  std::cout << "\n";
+  if (m["source"].is_object()) {
+    std::cout << "  source:";
+    for (const auto& [key, value] : m["source"].items())
+      std::cout << " " << key << " " << (value.is_string() ? value.get<std::string>() : value.dump()) << ";";
+    std::cout << "\n";
+  }
 }
 
 void print_text(const json& j) {
@@ -130,7 +163,8 @@ void print_text(const json& j) {
     };
     line("prologue", p["prologue"]);
     line("step (" + std::to_string(p["step"].size()) + " intervals, first)", p["step"][0]);
-    line("scheduler", p["scheduler"]);
+    if (p.contains("scheduler")) line("scheduler", p["scheduler"]);
+    print_model(j);
     return;
   }
   if (j["kind"] == "safetensors") {
@@ -150,6 +184,7 @@ void print_text(const json& j) {
   for (const auto& [name, g] : j["graphs"].items())
     std::cout << " " << name << " " << g["nodes"] << " nodes / " << g["parameters"] << " parameters;";
   std::cout << "\n";
+  print_model(j);
 }
 
 }  // namespace
@@ -177,6 +212,8 @@ Command add_inspect_command(CLI::App& app) {
                      : a->graph == "step" || a->graph == "teacher-step" ? &graphs.step
                      : a->graph == "scheduler" ? &graphs.scheduler : nullptr;
       if (!g) fail("--graph: expected prologue, step, scheduler or teacher-step, got '", a->graph, "'");
+      if (g == &graphs.scheduler && !ex.config.has_scheduler)
+        fail("--graph scheduler: ", path.string(), " has no scheduler (", no_scheduler_reason(ex.config), ")");
       std::cout << (a->dot ? graph_to_dot(*g) : graph_to_text(*g));
       return 0;
     }

@@ -15,7 +15,7 @@ namespace wam {
 Command add_run_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
-    std::string model, inputs, output, policy = "adaptive", isa, trace;
+    std::string model, inputs, output, policy = "default", isa, trace;
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
     double deadline_ms = 0;
@@ -25,7 +25,10 @@ Command add_run_command(CLI::App& app) {
   cmd->add_option("model", a->model, "bundle (.wamb) or export directory")->required();
   cmd->add_option("--inputs", a->inputs, "input tensors (.safetensors); missing ones are generated from --seed");
   cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
-  cmd->add_option("--policy", a->policy, "adaptive | fixed:K | gate")->default_val("adaptive");
+  cmd->add_option("--policy", a->policy,
+                  "default | adaptive | fixed:K | gate (default: the model's own, adaptive, or fixed:K with its largest budget "
+                  "for a model without a scheduler)")
+      ->default_val("default");
   cmd->add_option("--deadline-ms", a->deadline_ms, "run only budgets whose measured latency fits this many milliseconds");
   cmd->add_flag("--allow-nonfinite", a->allow_nonfinite, "pass NaN / Inf / huge inputs through instead of rejecting them");
   cmd->add_option("--seed", a->seed, "seed for inputs not given")->default_val(0);
@@ -86,13 +89,13 @@ Command add_run_command(CLI::App& app) {
 
     std::vector<std::pair<std::string, Tensor>> out = result.tensors();
     for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
-    write_safetensors(a->output, out, {{"policy", options.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
+    write_safetensors(a->output, out, {{"policy", r.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
 
     if (profiler) profiler->write_chrome_trace(a->trace);
     const double load_ms = std::chrono::duration<double, std::milli>(loaded - start).count();
     const double call_ms = std::chrono::duration<double, std::milli>(done - loaded).count();
     if (a->json) {
-      nlohmann::json j = {{"output", a->output}, {"policy", options.policy.name()}, {"budget", r.budget},
+      nlohmann::json j = {{"output", a->output}, {"policy", r.policy.name()}, {"budget", r.budget},
                           {"requested_budget", r.requested_budget}, {"deadline_lowered", r.deadline_lowered},
                           {"evaluations", r.evaluations}, {"executor", executor}, {"teacher", a->teacher},
                           {"risk", result.risk.to_f32()}, {"load_ms", load_ms}, {"call_ms", call_ms},
@@ -101,10 +104,12 @@ Command add_run_command(CLI::App& app) {
       if (profiler) j["profile"] = profiler->summary();
       std::cout << j.dump(2) << "\n";
     } else {
-      std::cout << options.policy.name() << ": budget " << r.budget << ", " << r.evaluations << " denoiser evaluations (" << executor
+      std::cout << r.policy.name() << ": budget " << r.budget << ", " << r.evaluations << " denoiser evaluations (" << executor
                 << ") in " << call_ms << " ms";
       if (r.deadline_lowered) std::cout << " (the deadline lowered it from " << r.requested_budget << ")";
-      std::cout << "; wrote action, action_normalized, preview, risk, benefit, budget, evaluations";
+      std::string names;
+      for (const auto& item : result.tensors()) names += (names.empty() ? "" : ", ") + item.first;
+      std::cout << "; wrote " << names;
       if (!generated.empty()) std::cout << " and the generated inputs";
       std::cout << " to " << a->output << "\n";
     }

@@ -86,7 +86,7 @@ void build_step(Graph& g, const ModelConfig& c, const FastWamOptions& o) {
 
   // e = (1 - g) time_embedding(sin(t)) + g interval_embedding(sin(t - r)) (AnyFlow interval conditioning).
   ValueId temb = b.time_mlp(kAction + ".time_embedding", sinusoid(b, kAction + ":sinusoid_t", t, ac.freq_dim), ac.hidden_dim);
-  if (o.interval) {
+  if (o.interval && c.has_interval) {
     const ValueId dt = b.op(Op::Sub, kAction + ":interval", {t, r});
     const ValueId iemb = b.time_mlp(kAction + ".interval_embedding", sinusoid(b, kAction + ":sinusoid_interval", dt, ac.freq_dim), ac.hidden_dim);
     temb = b.op(Op::Add, kAction + ":temb", {b.affine(kAction + ":temb_time", temb, 1.0 - c.interval_gate, 0.0),
@@ -186,7 +186,7 @@ ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& optio
   ModelGraphs graphs;
   build_prologue(graphs.prologue, config, options.lora);
   build_step(graphs.step, config, options);
-  build_scheduler(graphs.scheduler, config);
+  if (config.has_scheduler) build_scheduler(graphs.scheduler, config);  // else it stays empty
   return graphs;
 }
 

@@ -12,13 +12,13 @@ namespace wam {
 
 struct FastWamOptions {
   LoraMap lora;         // adapters on base projections (empty: none)
-  bool interval = true; // the student's interval branch; false builds the teacher (r ignored)
+  bool interval = true; // the student's interval branch (if the config has one); false builds the teacher (r ignored)
 };
 
 struct ModelGraphs {
   Graph prologue{"prologue"};
   Graph step{"step"};
-  Graph scheduler{"scheduler"};
+  Graph scheduler{"scheduler"};  // empty (no nodes) for a config without a scheduler
 };
 
 ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options);

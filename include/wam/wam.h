@@ -55,6 +55,9 @@ typedef struct wam_model_info {
   int has_gate;                                 /* 1: the "gate" policy can run */
   const char* isa;                              /* the kernels bound at load: portable, avx2, avx512, ... */
   int threads;                                  /* threads of each session's pool */
+  int has_scheduler;                            /* 1: the "adaptive" policy can run */
+  int teacher_only;                             /* 1: the base model alone (no interval branch, no scheduler) */
+  const char* default_policy;                   /* what a NULL policy runs: "adaptive", or "fixed:K" without a scheduler */
 } wam_model_info;
 
 /* Maps and validates the bundle (.wamb) at `path` and binds the kernels. `isa`: NULL or "" = the best this CPU
@@ -98,9 +101,10 @@ typedef struct wam_outputs {
   double prologue_ms, scheduler_ms, call_ms;
 } wam_outputs;
 
-/* A zero-initialized struct (or a NULL pointer) is the defaults: adaptive, no deadline, checked values. */
+/* A zero-initialized struct (or a NULL pointer) is the defaults: the model's default policy (adaptive, or
+ * fixed:K for a model without a scheduler), no deadline, checked values. */
 typedef struct wam_run_options {
-  const char* policy;    /* "adaptive" (NULL = this), "fixed:K" or "gate" */
+  const char* policy;    /* NULL or "default" = the model's (wam_model_info.default_policy), "adaptive", "fixed:K" or "gate" */
   double deadline_ms;    /* > 0: run only budgets whose latency measured on this machine fits */
   int allow_nonfinite;   /* nonzero: skip the NaN / Inf / overflow checks of inputs and the action */
 } wam_run_options;

@@ -37,19 +37,24 @@ struct ModelInfo {
   int64_t latent_channels = 0, latent_h = 0, latent_w = 0;      // obs_latent [latent_channels, 1, latent_h, latent_w]
   std::vector<int> budgets;                                     // budgets the scheduler predicts for (benefit rows)
   std::vector<int> compiled_budgets;                            // budgets this bundle can run
-  std::vector<std::string> modalities;                          // risk [M], benefit [budgets, M]
+  std::vector<std::string> modalities;                          // risk [M], benefit [budgets, M]; empty without a scheduler
   bool has_gate = false;                                        // the gate policy's ECDFs are in the bundle
+  bool has_scheduler = false;                                   // the adaptive policy can run
+  bool teacher_only = false;                                    // the base model alone (no interval branch, no scheduler)
+  std::string default_policy;                                   // what Policy{} runs: "adaptive", or "fixed:K" without a scheduler
   std::string isa;                                              // the kernels bound at load
   int threads = 0;
 };
 
 // How a call chooses its budget K (paper Sec. 4.3; appendix D for the gate baseline).
+// The default, model_default, is the model's own: adaptive where it has a scheduler, else fixed:K with K its
+// largest compiled budget (fixed:10 for the released FastWAM teachers, upstream's evaluation budget).
 struct Policy {
-  enum class Kind { adaptive, fixed, gate };
-  Kind kind = Kind::adaptive;
+  enum class Kind { model_default, adaptive, fixed, gate };
+  Kind kind = Kind::model_default;
   int budget = 0;  // Kind::fixed only
 
-  // "adaptive", "fixed:K" or "gate"; throws wam::Error for anything else.
+  // "default", "adaptive", "fixed:K" or "gate"; throws wam::Error for anything else.
   static Policy parse(std::string_view text);
   std::string name() const;
 };
@@ -84,6 +89,7 @@ struct Outputs {
   int requested_budget = 0;        // K the policy chose before the deadline
   bool deadline_lowered = false;   // budget < requested_budget because of deadline_ms
   int evaluations = 0;             // denoiser evaluations made (K for adaptive / fixed; 1 + N for gate with N > 1)
+  Policy policy;                   // the policy the call ran (model_default resolved to the model's own)
   double prologue_ms = 0, scheduler_ms = 0, call_ms = 0;
   std::vector<double> step_ms;     // one per evaluation, the preview first (its capacity is reused)
 };

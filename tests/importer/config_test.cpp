@@ -368,11 +368,41 @@ TEST_F(ConfigTest, RejectsMissingFields) {
   EXPECT_REJECTED(j["video"].erase("patch_size"), "video.patch_size: missing");
   EXPECT_REJECTED(j["schedule"].erase("shift"), "schedule.shift: missing");
   EXPECT_REJECTED(j["scheduler"].erase("modalities"), "scheduler.modalities: missing");
-  EXPECT_REJECTED(j.erase("interval"), "interval: missing");
-  EXPECT_REJECTED(j.erase("thresholds"), "thresholds: missing");
+  EXPECT_REJECTED(j.erase("thresholds"), "thresholds: missing");  // a scheduler needs its thresholds
   EXPECT_REJECTED(j.erase("format"), "format: missing");
   EXPECT_REJECTED(j.erase("family"), "family: missing");
   EXPECT_REJECTED(j.erase("observation"), "observation: missing");
+}
+
+// The interval branch and the scheduler are optional (a teacher-only export has neither); thresholds come with
+// the scheduler; `source` is a flat provenance object kept as written.
+TEST_F(ConfigTest, IntervalSchedulerAndThresholdsAreOptionalTogether) {
+  json j = base_;
+  j.erase("interval");
+  ModelConfig c = parse(j);
+  EXPECT_FALSE(c.has_interval);
+  EXPECT_TRUE(c.has_scheduler);
+  EXPECT_FALSE(c.teacher_only());
+  j.erase("scheduler");
+  j.erase("thresholds");
+  c = parse(j);
+  EXPECT_FALSE(c.has_scheduler);
+  EXPECT_TRUE(c.teacher_only());
+  EXPECT_TRUE(c.scheduler.modalities.empty());
+  const json again = json::parse(config_to_json(c));
+  for (const char* key : {"interval", "scheduler", "thresholds", "source"}) EXPECT_FALSE(again.contains(key)) << key;
+  EXPECT_REJECTED(j.erase("scheduler"), "thresholds: given without a scheduler section");
+}
+
+TEST_F(ConfigTest, SourceIsAFlatObjectKeptAsWritten) {
+  json j = base_;
+  j["source"] = {{"checkpoint", "robotwin_uncond_3cam_384.pt"}, {"step", 20000}, {"sha256", nullptr}, {"keys", {"a", "b"}}};
+  const ModelConfig c = parse(j);
+  EXPECT_EQ(json::parse(c.source), j["source"]);
+  EXPECT_EQ(json::parse(config_to_json(c))["source"], j["source"]);
+  EXPECT_REJECTED(j["source"] = "file.pt", "source: expected an object, got \"file.pt\"");
+  EXPECT_REJECTED(j["source"] = json::parse(R"({"nested": {"a": 1}})"), "source.nested: expected a string, number, boolean, null or an array");
+  EXPECT_REJECTED(j["source"] = json::parse(R"({"list": [{"a": 1}]})"), "source.list: expected a string");
 }
 
 TEST_F(ConfigTest, RejectsNestedNonObjects) {
