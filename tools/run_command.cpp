@@ -1,5 +1,6 @@
 #include <chrono>
 #include <iostream>
+#include <map>
 #include <set>
 #include <nlohmann/json.hpp>
 
@@ -15,7 +16,8 @@ namespace wam {
 Command add_run_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
-    std::string model, inputs, output, policy = "default", isa, trace;
+    std::string model, output, policy = "default", isa, trace;
+    std::vector<std::string> inputs;
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
     double deadline_ms = 0;
@@ -23,7 +25,9 @@ Command add_run_command(CLI::App& app) {
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb) or export directory")->required();
-  cmd->add_option("--inputs", a->inputs, "input tensors (.safetensors); missing ones are generated from --seed");
+  cmd->add_option("--inputs", a->inputs,
+                  "input tensors (.safetensors); may be given more than once (e.g. text, then the observation), a name in "
+                  "two files is an error; missing ones are generated from --seed");
   cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
   cmd->add_option("--policy", a->policy,
                   "default | adaptive | fixed:K | gate (default: the model's own, adaptive, or fixed:K with its largest budget "
@@ -61,17 +65,25 @@ Command add_run_command(CLI::App& app) {
     options.deadline_ms = a->deadline_ms;
     options.allow_nonfinite = a->allow_nonfinite;
     TensorMap given;
-    if (!a->inputs.empty()) {
-      const SafetensorsFile file = SafetensorsFile::open(a->inputs);
+    std::map<std::string, std::string> given_by;  // tensor -> the file it came from
+    for (const std::string& path : a->inputs) {
+      const SafetensorsFile file = SafetensorsFile::open(path);  // its tensors keep the mapping alive
       // A previous run's output file holds its inputs and its outputs; docs/run-io.md promises that
       // `--inputs OUT.safetensors` reproduces the run, so the outputs are skipped (they were rejected as
       // unknown inputs before). Any other unknown name is still an error (complete_inputs).
       const std::set<std::string> outputs = {"action", "action_normalized", "preview", "risk", "benefit", "budget", "evaluations"};
-      for (const auto& e : file.entries())
-        if (!outputs.count(e.name)) given[e.name] = file.tensor(e.name);
+      for (const auto& e : file.entries()) {
+        if (outputs.count(e.name)) continue;
+        if (auto it = given_by.find(e.name); it != given_by.end())
+          fail(path, ": tensor '", e.name, "' is also in ", it->second, " (--inputs files must not overlap)");
+        given[e.name] = file.tensor(e.name);
+        given_by[e.name] = path;
+      }
     }
+    std::string inputs_label;
+    for (const std::string& path : a->inputs) inputs_label += (inputs_label.empty() ? "" : ", ") + path;
     TensorMap generated;
-    const CallInputs inputs = with_context(a->inputs.empty() ? "inputs" : a->inputs,
+    const CallInputs inputs = with_context(a->inputs.empty() ? "inputs" : inputs_label,
                                            [&] { return complete_inputs(config, given, a->seed, generated, options.policy.kind == Policy::Kind::gate); });
     const auto loaded = std::chrono::steady_clock::now();
     CallOutputs result(config);
