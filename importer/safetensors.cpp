@@ -2,6 +2,7 @@
 
 #include <fcntl.h>
 #include <sys/mman.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -207,6 +208,18 @@ struct FdGuard {
 };
 
 }  // namespace
+
+void SafetensorsFile::lock() const {
+  if (::mlock(mapping_.get(), size_t(file_size_)) == 0) return;
+  const int error = errno;
+  struct rlimit limit {};
+  std::string allowed = "unknown";
+  if (::getrlimit(RLIMIT_MEMLOCK, &limit) == 0)
+    allowed = limit.rlim_cur == RLIM_INFINITY ? std::string("unlimited") : cat(uint64_t(limit.rlim_cur), " bytes");
+  fail(path_.string(), ": cannot lock its ", file_size_, " bytes in memory (mlock: ", errno_text(error),
+       "); this process may lock ", allowed, " (RLIMIT_MEMLOCK): raise it (ulimit -l, LimitMEMLOCK= for a systemd "
+       "service, or memlock in /etc/security/limits.conf) or run without locking");
+}
 
 void SafetensorsFile::prefault() const {
   auto* begin = static_cast<char*>(const_cast<void*>(mapping_.get()));

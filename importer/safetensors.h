@@ -49,6 +49,10 @@ class SafetensorsFile {
   // Reads the whole file into memory and into this mapping's page tables, so that a first pass over the
   // tensors (an engine's first call) does not fault page by page. Throws naming the file on a read error.
   void prefault() const;
+  // Locks the whole mapping in memory (mlock, which also faults it in), so that memory pressure cannot page
+  // the weights out between calls; unlocked when the mapping goes. Throws naming the file, the bytes asked for
+  // and RLIMIT_MEMLOCK when the system refuses.
+  void lock() const;
 
  private:
   std::filesystem::path path_;

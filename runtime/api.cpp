@@ -15,6 +15,7 @@ std::shared_ptr<const Model> Model::load(const std::string& path, const ModelOpt
   }
   if (options.threads < 0) fail("threads: expected 0 (the machine's cores) or a positive number, got ", options.threads);
   if (options.threads > 0) o.threads = options.threads;
+  o.lock_weights = options.lock_weights;
   return std::make_shared<const Model>(EngineModel::load(path, o));
 }
 

@@ -67,6 +67,7 @@ class Bundle {
   const nlohmann::json& manifest() const { return manifest_; }
   uint64_t file_size() const { return file_->file_size(); }
   void prefault() const { file_->prefault(); }  // see SafetensorsFile::prefault
+  void lock() const { file_->lock(); }          // see SafetensorsFile::lock
 
  private:
   std::filesystem::path path_;

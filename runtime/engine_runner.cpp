@@ -16,6 +16,7 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
   model->isa_ = kernels::choose_isa(options.isa);
   model->threads_ = options.threads;
   const Bundle& b = model->bundle_;
+  if (options.lock_weights) b.lock();
   if (options.prefault) b.prefault();
   model->weights_ = std::make_unique<WeightStorePacked>(b.plain_weights(), b.gemm_dtype(), &b.packed_weights());
   PlanOptions po{b.gemm_dtype(), model->isa_, options.threads, {}};

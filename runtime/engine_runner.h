@@ -22,6 +22,9 @@ struct EngineOptions {
   // Read the whole bundle into memory at load, so that the first call does not fault its weights in page by
   // page (on base: seconds). Off for tools that only look at the plans (wam inspect).
   bool prefault = true;
+  // Lock the bundle in memory (mlock) at load, as llama.cpp's --mlock: on a host under memory pressure the
+  // kernel otherwise pages its weights out between calls, and the next call reads them back from disk.
+  bool lock_weights = false;
 };
 
 class EngineModel {

@@ -46,6 +46,7 @@ Command add_bench_command(CLI::App& app) {
     std::string model, budgets = "1-10", policies, json_file, isa, plot, trace;
     int calls = 20, warmup = 3, threads = ThreadPool::default_threads();
     double pause_s = 0;
+    bool mlock = false;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb)")->required();
@@ -58,6 +59,7 @@ Command add_bench_command(CLI::App& app) {
   cmd->add_option("--threads", a->threads, "threads of the engine's pool");
   cmd->add_option("--pause", a->pause_s, "idle this many seconds before each timed call, as between episodes (default 0)");
   cmd->add_option("--isa", a->isa, "force a kernel ISA");
+  cmd->add_flag("--mlock", a->mlock, "lock the bundle's weights in memory (mlock) so they cannot be paged out");
   cmd->add_option("--json", a->json_file, "write the results as JSON to this file");
   cmd->add_option("--plot", a->plot, "draw call latency against budget, with the policies' points, to this PNG");
   cmd->add_option("--trace", a->trace, "profile the timed calls: Chrome trace JSON here, per-op summary in --json");
@@ -70,7 +72,7 @@ Command add_bench_command(CLI::App& app) {
       if (!f.empty() && !fs::is_directory(fs::absolute(f).parent_path())) fail(f, ": its directory does not exist");
     std::optional<kernels::Isa> isa;
     if (!a->isa.empty() && !(isa = kernels::isa_from_name(a->isa))) fail("--isa: unknown ISA '", a->isa, "'");
-    const auto model = EngineModel::load(a->model, EngineOptions{isa, a->threads});
+    const auto model = EngineModel::load(a->model, EngineOptions{isa, a->threads, true, a->mlock});
     const ModelConfig& config = model->config();
     if (const size_t off = model->bundle().misaligned_packed_weights())
       std::cerr << "bench: " << off << " of " << model->bundle().packed_weights().size() << " packed weights in " << a->model
@@ -102,7 +104,7 @@ Command add_bench_command(CLI::App& app) {
     const double step_flops = double(model->step(0).stats().flops);
     std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per row after "
               << a->warmup << " warm-up" << (a->pause_s > 0 ? cat(", each after a pause of ", a->pause_s, " s") : std::string())
-              << "; inputs vary by seed\n"
+              << "; inputs vary by seed; weights " << (a->mlock ? "locked in memory (--mlock)" : "not locked") << "\n"
               << std::left << std::setw(10) << "policy" << std::setw(9) << "budget" << std::setw(13) << "prologue p50" << std::setw(10)
               << "step p50" << std::setw(10) << "step p99" << std::setw(10) << "call p50" << std::setw(10) << "call p90" << std::setw(10)
               << "call p99" << std::setw(9) << "p99/p50" << std::setw(11) << "sched p50" << "step GFLOP/s\n";
@@ -168,7 +170,8 @@ Command add_bench_command(CLI::App& app) {
                 << 100.0 * p["scheduler_share"].get<double>() << "% of a call\n";
     if (!a->json_file.empty()) {
       json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
-                {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"budgets", fixed_rows}, {"policies", policy_rows}};
+                {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"mlock", a->mlock}, {"budgets", fixed_rows},
+                {"policies", policy_rows}};
       if (profiler) j["profile"] = profiler->summary();
       write_file_atomically(a->json_file, j.dump(2) + "\n");
     }

@@ -58,7 +58,7 @@ json inspect_export(const fs::path& dir) {
   }
   int64_t scheduler = 0;
   for (const auto& [name, t] : ex.scheduler_weights) scheduler += t.numel();
-  parameters["scheduler"] = scheduler;
+  if (ex.config.has_scheduler) parameters["scheduler"] = scheduler;
   parameters["total"] = total + scheduler;
   json files = json::array();
   for (const auto& f : ex.weight_files) files.push_back(fs::relative(f, dir).string());
@@ -179,8 +179,10 @@ void print_text(const json& j) {
             << j["tensors"] << " tensors (" << j["weight_naming"].get<std::string>() << " names)\n  parameters:";
   for (const auto& [part, count] : j["parameters"].items()) std::cout << " " << part << " " << count;
   const json& l = j["lora"];
-  std::cout << "\n  lora: " << l["naming"].get<std::string>() << ", rank " << l["rank"] << ", " << l["applied"] << " of "
-            << l["expected"] << " target projections adapted\n  graphs:";
+  if (l["naming"].get<std::string>().empty()) std::cout << "\n  lora: none (no adapter/)\n  graphs:";
+  else
+    std::cout << "\n  lora: " << l["naming"].get<std::string>() << ", rank " << l["rank"] << ", " << l["applied"] << " of "
+              << l["expected"] << " target projections adapted\n  graphs:";
   for (const auto& [name, g] : j["graphs"].items())
     std::cout << " " << name << " " << g["nodes"] << " nodes / " << g["parameters"] << " parameters;";
   std::cout << "\n";

@@ -21,7 +21,7 @@ Command add_run_command(CLI::App& app) {
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
     double deadline_ms = 0;
-    bool json = false, teacher = false, reference = false, allow_nonfinite = false;
+    bool json = false, teacher = false, reference = false, allow_nonfinite = false, mlock = false;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("model", a->model, "bundle (.wamb) or export directory")->required();
@@ -40,6 +40,7 @@ Command add_run_command(CLI::App& app) {
   cmd->add_flag("--reference", a->reference, "run on the reference executor (needs an export directory)");
   cmd->add_option("--threads", a->threads, "threads of the engine's pool (default: the machine's cores)");
   cmd->add_option("--isa", a->isa, "force a kernel ISA: portable | avx2 | avx512 | avx512bf16 | amx (default: the best, or WAM_ISA)");
+  cmd->add_flag("--mlock", a->mlock, "lock the bundle's weights in memory (mlock) so they cannot be paged out");
   cmd->add_flag("--json", a->json, "print a JSON summary");
   cmd->add_option("--trace", a->trace, "profile the call (engine): write a Chrome trace JSON (Perfetto, chrome://tracing) here");
   return {cmd, [a] {
@@ -57,7 +58,8 @@ Command add_run_command(CLI::App& app) {
     }
     std::unique_ptr<Export> model;
     std::shared_ptr<const EngineModel> engine;
-    if (bundle) engine = EngineModel::load(a->model, EngineOptions{isa, a->threads});
+    if (a->mlock && !bundle) fail("--mlock: locks a bundle's weights; ", a->model, " is an export directory");
+    if (bundle) engine = EngineModel::load(a->model, EngineOptions{isa, a->threads, true, a->mlock});
     else model = std::make_unique<Export>(load_export(a->model));
     const ModelConfig& config = bundle ? engine->config() : model->config;
     RunOptions options;

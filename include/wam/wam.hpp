@@ -28,6 +28,9 @@ class Profiler;
 struct ModelOptions {
   std::string isa;  // "" = the best this CPU supports (or $WAM_ISA); else portable | avx2 | avx512 | avx512bf16 | amx
   int threads = 0;  // threads of each session's pool; 0 = the machine's cores
+  // Lock the bundle's pages in memory (mlock) so that memory pressure cannot page the weights out between
+  // calls; load throws wam::Error naming RLIMIT_MEMLOCK if the system refuses.
+  bool lock_weights = false;
 };
 
 struct ModelInfo {
