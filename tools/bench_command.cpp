@@ -104,23 +104,31 @@ Command add_bench_command(CLI::App& app) {
     const double step_flops = double(model->step(0).stats().flops);
     std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per row after "
               << a->warmup << " warm-up" << (a->pause_s > 0 ? cat(", each after a pause of ", a->pause_s, " s") : std::string())
-              << "; inputs vary by seed; weights " << (a->mlock ? "locked in memory (--mlock)" : "not locked") << "\n"
+              << "; rows interleaved call by call (round-robin, each round's inputs shared by every row, seed = round); weights "
+              << (a->mlock ? "locked in memory (--mlock)" : "not locked") << "\n"
               << std::left << std::setw(10) << "policy" << std::setw(9) << "budget" << std::setw(13) << "prologue p50" << std::setw(10)
               << "step p50" << std::setw(10) << "step p99" << std::setw(10) << "call p50" << std::setw(10) << "call p90" << std::setw(10)
               << "call p99" << std::setw(9) << "p99/p50" << std::setw(11) << "sched p50" << "step GFLOP/s\n";
-    const bool tty = isatty(STDERR_FILENO);  // a live progress line on a terminal, a line per row otherwise
-    json fixed_rows = json::array(), policy_rows = json::array();
-    std::vector<PlotPoint> fixed_points, policy_points;
-    for (const Policy& policy : rows) {
-      const std::string name = policy.name();
-      RunOptions options;
-      options.policy = policy;
-      Samples s;
-      if (!tty) std::cerr << "bench: " << name << ", " << a->warmup + a->calls << " calls\n";
-      for (int call = 0; call < a->warmup + a->calls; ++call) {
-        if (tty) std::cerr << "\r" << name << ": call " << call + 1 << "/" << a->warmup + a->calls << std::flush;
-        TensorMap generated;
-        const CallInputs in = complete_inputs(config, {}, uint64_t(call), generated, policy.kind == Policy::Kind::gate);
+    const bool tty = isatty(STDERR_FILENO);  // a live progress line on a terminal, a line per call round otherwise
+    // The rows are interleaved call by call: round i runs every row once on the same inputs (seed i), each round
+    // starting one row later, so that host drift (a neighbour's load, pages reclaimed) lands on all rows alike
+    // instead of on whichever rows ran last. Each row records the positions of its timed calls in the run.
+    const bool any_gate = std::any_of(rows.begin(), rows.end(), [](const Policy& p) { return p.kind == Policy::Kind::gate; });
+    std::vector<Samples> samples(rows.size());
+    std::vector<json> sequence(rows.size(), json::array());
+    int position = 0;
+    const int rounds = a->warmup + a->calls;
+    for (int call = 0; call < rounds; ++call) {
+      if (tty) std::cerr << "\rbench: round " << call + 1 << "/" << rounds << " (" << rows.size() << " rows each)" << std::flush;
+      else if (call == 0 || call == a->warmup || call + 1 == rounds)
+        std::cerr << "bench: round " << call + 1 << "/" << rounds << (call < a->warmup ? " (warm-up)" : "") << ", " << rows.size()
+                  << " rows each\n";
+      TensorMap generated;
+      const CallInputs in = complete_inputs(config, {}, uint64_t(call), generated, any_gate);
+      for (size_t i = 0; i < rows.size(); ++i) {
+        const size_t row = (size_t(call) + i) % rows.size();
+        RunOptions options;
+        options.policy = rows[row];
         options.profiler = call < a->warmup ? nullptr : profiler.get();  // the timed calls only
         // Idle as a robot is between episodes: what the host does to an idle process's memory then shows in the
         // call (docs/performance.md, "The first call after a pause").
@@ -128,6 +136,7 @@ Command add_bench_command(CLI::App& app) {
         session.run(input_views(in), out.view, options);
         if (call < a->warmup) continue;
         const Outputs& o = out.view;
+        Samples& s = samples[row];
         s.prologue_ms.push_back(o.prologue_ms);
         s.step_ms.insert(s.step_ms.end(), o.step_ms.begin(), o.step_ms.end());
         s.call_ms.push_back(o.call_ms);
@@ -135,8 +144,16 @@ Command add_bench_command(CLI::App& app) {
         ++s.budgets[o.budget];
         s.evaluations += o.evaluations;
         ++s.calls;
+        sequence[row].push_back(position++);
       }
-      if (tty) std::cerr << "\r" << std::string(40, ' ') << "\r";
+    }
+    if (tty) std::cerr << "\r" << std::string(60, ' ') << "\r";
+    json fixed_rows = json::array(), policy_rows = json::array();
+    std::vector<PlotPoint> fixed_points, policy_points;
+    for (size_t row = 0; row < rows.size(); ++row) {
+      const Policy& policy = rows[row];
+      const std::string name = policy.name();
+      const Samples& s = samples[row];
       const json step = percentiles(s.step_ms), call = percentiles(s.call_ms), pro = percentiles(s.prologue_ms),
                  sched = percentiles(s.scheduler_ms);
       const double gflops = step_flops / (step["p50"].get<double>() * 1e6);
@@ -155,13 +172,13 @@ Command add_bench_command(CLI::App& app) {
                 << sched["p50"].get<double>() << gflops << "\n";
       if (policy.kind == Policy::Kind::fixed) {
         fixed_rows.push_back({{"budget", policy.budget}, {"evaluations", s.evaluations / s.calls}, {"prologue_ms", pro}, {"step_ms", step},
-                              {"call_ms", call}, {"step_gflops", gflops}});
+                              {"call_ms", call}, {"step_gflops", gflops}, {"sequence", sequence[row]}});
         fixed_points.push_back({double(policy.budget), p50, name});
       } else {
         policy_rows.push_back({{"policy", name}, {"mean_budget", mean_budget}, {"mean_evaluations", s.evaluations / s.calls},
                                {"budget_histogram", histogram}, {"scheduler_ms", sched},
                                {"scheduler_share", sched["p50"].get<double>() / p50}, {"prologue_ms", pro}, {"step_ms", step},
-                               {"call_ms", call}});
+                               {"call_ms", call}, {"sequence", sequence[row]}});
         policy_points.push_back({mean_budget, p50, name});
       }
     }
@@ -170,7 +187,7 @@ Command add_bench_command(CLI::App& app) {
                 << 100.0 * p["scheduler_share"].get<double>() << "% of a call\n";
     if (!a->json_file.empty()) {
       json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
-                {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"mlock", a->mlock}, {"budgets", fixed_rows},
+                {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"mlock", a->mlock}, {"interleaved", true}, {"budgets", fixed_rows},
                 {"policies", policy_rows}};
       if (profiler) j["profile"] = profiler->summary();
       write_file_atomically(a->json_file, j.dump(2) + "\n");
