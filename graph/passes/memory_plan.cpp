@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <functional>
 #include <limits>
 #include <numeric>
+#include <optional>
 #include <sstream>
 #include <utility>
 
@@ -261,29 +263,26 @@ std::vector<size_t> LinearPlanner::place() const {
   return offsets;
 }
 
-std::vector<size_t> GreedyPlanner::place() const {
-  const std::vector<Buffer>& bufs = buffers();
-  std::vector<Chain> order = chains();
-  std::sort(order.begin(), order.end(), [](const Chain& a, const Chain& b) {
-    if (a.bytes != b.bytes) return a.bytes > b.bytes;
-    const int a_life = a.last_use - a.first_use, b_life = b.last_use - b.first_use;
-    if (a_life != b_life) return a_life > b_life;
-    return a.lowest_id < b.lowest_id;
-  });
+namespace {
 
+// Steps 3 and 4 of GreedyPlanner for chains in `order`: the offsets, and the arena they need.
+template <class Buffer, class Chain>
+std::pair<std::vector<size_t>, size_t> place_best_fit(const std::vector<Buffer>& bufs, const std::vector<const Chain*>& order) {
   std::vector<size_t> offsets(bufs.size(), 0);
   std::vector<size_t> placed;  // buffer ids, 0-byte ones left out
   std::vector<std::pair<size_t, size_t>> blocked;
-  for (const Chain& chain : order) {
+  size_t arena = 0;
+  for (const Chain* chain : order) {
     // Offsets X in [lo, hi) at which some member would overlap a placed buffer live at one of its steps.
     blocked.clear();
-    for (size_t m : chain.members) {
+    for (size_t m : chain->members) {
       const Buffer& mine = bufs[m];
       if (mine.bytes == 0) continue;
       for (size_t p : placed) {
-        if (!live_together(mine, bufs[p])) continue;
+        const Buffer& other = bufs[p];
+        if (!(mine.first_use <= other.last_use && other.first_use <= mine.last_use)) continue;
         const size_t lo = offsets[p] + 1 > mine.bytes ? offsets[p] + 1 - mine.bytes : 0;
-        blocked.emplace_back(lo, offsets[p] + bufs[p].bytes);
+        blocked.emplace_back(lo, offsets[p] + other.bytes);
       }
     }
     std::sort(blocked.begin(), blocked.end());
@@ -303,10 +302,51 @@ std::vector<size_t> GreedyPlanner::place() const {
       cursor = std::max(cursor, hi);
     }
     const size_t at = best_start ? *best_start : cursor;  // else the unbounded gap above everything
-    for (size_t m : chain.members) {
+    for (size_t m : chain->members) {
       offsets[m] = at;
-      if (bufs[m].bytes > 0) placed.push_back(m);
+      if (bufs[m].bytes > 0) {
+        placed.push_back(m);
+        arena = std::max(arena, at + bufs[m].bytes);
+      }
     }
+  }
+  return {std::move(offsets), arena};
+}
+
+}  // namespace
+
+std::vector<size_t> GreedyPlanner::place() const {
+  const std::vector<Buffer>& bufs = buffers();
+  const std::vector<Chain> all = chains();
+  std::vector<const Chain*> by_size;
+  for (const Chain& c : all) by_size.push_back(&c);
+  std::sort(by_size.begin(), by_size.end(), [](const Chain* a, const Chain* b) {
+    if (a->bytes != b->bytes) return a->bytes > b->bytes;
+    const int a_life = a->last_use - a->first_use, b_life = b->last_use - b->first_use;
+    if (a_life != b_life) return a_life > b_life;
+    return a->lowest_id < b->lowest_id;
+  });
+  auto [offsets, arena] = place_best_fit(bufs, by_size);
+
+  // The lifetimes chains have, longest first; the shortest would put every chain in the long tier.
+  auto life = [](const Chain* c) { return int64_t(c->last_use) - c->first_use + 1; };
+  std::vector<int64_t> lifetimes;
+  for (const Chain* c : by_size) lifetimes.push_back(life(c));
+  std::sort(lifetimes.begin(), lifetimes.end(), std::greater<>());
+  lifetimes.erase(std::unique(lifetimes.begin(), lifetimes.end()), lifetimes.end());
+  if (!lifetimes.empty()) lifetimes.pop_back();
+  const size_t tiers = std::min(lifetimes.size(), kMaxTiers);
+  const size_t bound = lower_bound_bytes();
+  std::vector<const Chain*> order;
+  for (size_t t = 0; t < tiers && arena > bound; ++t) {
+    const int64_t threshold = lifetimes[t * lifetimes.size() / tiers];
+    order.clear();
+    for (const Chain* c : by_size)
+      if (life(c) >= threshold) order.push_back(c);
+    for (const Chain* c : by_size)
+      if (life(c) < threshold) order.push_back(c);
+    auto [tiered, tiered_arena] = place_best_fit(bufs, order);
+    if (tiered_arena < arena) offsets = std::move(tiered), arena = tiered_arena;
   }
   return offsets;
 }

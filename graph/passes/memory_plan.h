@@ -100,7 +100,16 @@ class LinearPlanner : public MemoryPlanner {
 //      offsets form bounded gaps and one unbounded gap above everything.
 //   4. Place the chain at the start of the narrowest bounded gap (best fit; ties: the lowest), or at the start
 //      of the unbounded gap if there is none.
+// Then the same with the long-lived chains first: for each lifetime L that some chain has (at most kMaxTiers of
+// them, evenly picked, when there are more), the chains living at least L steps in the order of step 2, then the
+// others in that order. Placed last, a small buffer that lives across many steps can find every offset below
+// the top taken at one of its steps (LIBERO's small prologue: 5.5% over the lower bound by size alone, exactly
+// at it with its cross-attention K/V and outputs first). The first order with the smallest arena wins, so a plan
+// at the lower bound by size alone is unchanged; the search stops at the lower bound.
 class GreedyPlanner : public MemoryPlanner {
+ public:
+  static constexpr size_t kMaxTiers = 64;
+
  private:
   std::vector<size_t> place() const override;
 };

@@ -110,6 +110,23 @@ TEST(MemoryPlan, TwoLongLivedBuffersKeepApartAndTemporariesShareTheRest) {
   EXPECT_EQ(greedy.naive_bytes(), 8192u + 9 * 1024u);
 }
 
+// By size alone: a (4 units, step 1) at 0, the long-lived b (3, steps 0..3) above it at 4, d (3, steps 2..3)
+// back at 0, and c (2, steps 2..3) finds only the unit between d and b too small: above b, 9 units. The lower bound is 8
+// (b + c + d at steps 2..3), which the planner reaches with the long-lived b placed first (GreedyPlanner's tiers).
+TEST(MemoryPlan, LongLivedBuffersFirstWhenSizeOrderFragments) {
+  Workload w;
+  const size_t a = w.add(4 * kA, 1, 1), b = w.add(3 * kA, 0, 3), c = w.add(2 * kA, 2, 3), d = w.add(3 * kA, 2, 3);
+  GreedyPlanner greedy;
+  w.load(greedy);
+  ASSERT_TRUE(plans_soundly(greedy));
+  EXPECT_EQ(greedy.lower_bound_bytes(), 8 * kA);
+  EXPECT_EQ(greedy.arena_bytes(), 8 * kA) << greedy.dump();
+  EXPECT_EQ(greedy.offset(b), 0u);
+  EXPECT_EQ(greedy.offset(a), 3 * kA);
+  EXPECT_EQ(greedy.offset(d), 3 * kA);  // the tier order: b, then by size a, d, c
+  EXPECT_EQ(greedy.offset(c), 6 * kA);
+}
+
 TEST(MemoryPlan, InPlaceAddSharesTheOffset) {
   // y = x + other at step 1, where x dies: y may be written over x.
   Workload w;
