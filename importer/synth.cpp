@@ -101,13 +101,30 @@ std::vector<double> random_vector(uint64_t seed, const std::string& name, size_t
 
 std::vector<std::string> synth_presets() { return {"tiny", "small", "base", "full"}; }
 
+std::vector<std::string> synth_tasks() { return {"robotwin", "libero"}; }
+
+namespace {
+
+void check_task(const std::string& task) {
+  if (task != "robotwin" && task != "libero") fail("unknown task '", task, "' (expected robotwin or libero)");
+}
+
+}  // namespace
+
+std::vector<std::vector<int>> task_gate_arms(const std::string& task) {
+  check_task(task);
+  if (task == "libero") return {{0, 1, 2, 3, 4, 5}};  // delta eef pose (6), then the gripper at 6
+  return robotwin_gate_arms();
+}
+
 std::string synth_lora_targets() {
   // PEFT's regex form (matched against the whole module path): the action expert's attention, FFN and
   // time-conditioning projections. A suffix list would also select the video expert's.
   return R"(mixtures\.action\.(blocks\.\d+\.((self_attn|cross_attn)\.(q|k|v|o)|ffn\.(0|2))|time_embedding\.(0|2)|time_projection\.1))";
 }
 
-ModelConfig preset_config(const std::string& preset) {
+ModelConfig preset_config(const std::string& preset, const std::string& task) {
+  check_task(task);
   ModelConfig c;
   c.family = "fastwam";
   auto expert = [](ExpertConfig& e, int64_t hidden, int64_t ffn, int64_t heads, int64_t head_dim, int64_t layers,
@@ -143,6 +160,13 @@ ModelConfig preset_config(const std::string& preset) {
     fail("unknown preset '", preset, "' (expected tiny, small, base or full)");
   }
   c.video.out_dim = c.video.in_dim;
+  if (task == "libero") {
+    // FastWAM's libero_uncond_2cam224 layout: delta eef pose + gripper, eef pose + gripper qpos, and the
+    // 224 x 448 two-camera canvas's latent. Widths, depths and everything else stay the preset's.
+    c.action.action_dim = 7;
+    c.proprio_dim = 8;
+    c.latent_h = 14, c.latent_w = 28;
+  }
   return c;
 }
 
@@ -152,9 +176,10 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
   if (o.shards < 1 || o.shards > 99) fail("--shards: expected 1..99, got ", o.shards);
   if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
     fail(dir.string(), ": exists and is not an empty directory; refusing to overwrite it");
-  ModelConfig c = preset_config(o.preset);
+  ModelConfig c = preset_config(o.preset, o.task);
   const int64_t rank = o.lora_rank > 0 ? o.lora_rank : (o.preset == "tiny" ? 4 : o.preset == "small" ? 16 : 128);
   if (o.lora_rank == 0 || o.lora_rank < -1) fail("--lora-rank: expected a positive integer, got ", o.lora_rank);
+  if (o.teacher_only && o.lora_rank != -1) fail("--lora-rank: a teacher-only export has no adapter");
   const double alpha = double(rank) / 2.0;  // scale 0.5, so a wrong scale shows in the goldens
 
   // Which projections carry adapters: the targets inside the action expert.
@@ -184,14 +209,23 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
     scheduler_specs.push_back({v.name, "scheduler." + v.name, v.shape});
   }
 
-  fs::create_directories(dir / "adapter");
+  if (o.teacher_only) {  // the same base weights; nothing of AnyStep
+    c.has_interval = c.has_scheduler = false;
+    c.scheduler = {};
+    c.thresholds.clear();
+    fs::create_directories(dir);
+  } else {
+    fs::create_directories(dir / "adapter");
+  }
   auto say = [&](const std::string& line) { if (progress) progress(line); };
   {
     json j = json::parse(config_to_json(c));
-    j["synth"] = {{"preset", o.preset}, {"seed", o.seed}, {"lora_rank", rank}};
+    j["synth"] = {{"preset", o.preset}, {"task", o.task}, {"seed", o.seed}};
+    if (o.teacher_only) j["synth"]["teacher_only"] = true;
+    else j["synth"]["lora_rank"] = rank;
     write_text(dir / "config.json", j.dump(2) + "\n");
   }
-  say(cat("config.json: fastwam preset ", o.preset, " (seed ", o.seed, ")"));
+  say(cat("config.json: fastwam preset ", o.preset, ", task ", o.task, " (seed ", o.seed, ")"));
 
   if (o.shards == 1) {
     write_specs(dir / "model.safetensors", base_specs, o.dtype, o, c, rank, progress);
@@ -225,29 +259,44 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
                json{{"metadata", {{"total_size", total}}}, {"weight_map", weight_map}}.dump(2) + "\n");
   }
 
-  json adapter_config = {{"peft_type", "LORA"}, {"r", rank}, {"lora_alpha", alpha}, {"use_rslora", false},
-                         {"target_modules", synth_lora_targets()}, {"modules_to_save", {"interval_embedding"}},
-                         {"bias", "none"}, {"lora_dropout", 0.0}};
-  write_text(dir / "adapter" / "adapter_config.json", adapter_config.dump(2) + "\n");
-  write_specs(dir / "adapter" / "adapter_model.safetensors", adapter_specs, o.dtype, o, c, rank, progress);
-  say(cat("adapter/: LoRA rank ", rank, " on ", lora.size(), " projections + interval_embedding"));
-  write_specs(dir / "scheduler.safetensors", scheduler_specs, DType::F32, o, c, rank, progress);
-  say(cat("scheduler.safetensors: ", scheduler_specs.size(), " tensors"));
+  if (o.teacher_only) {
+    say("teacher-only: no adapter/, no scheduler.safetensors");
+  } else {
+    json adapter_config = {{"peft_type", "LORA"}, {"r", rank}, {"lora_alpha", alpha}, {"use_rslora", false},
+                           {"target_modules", synth_lora_targets()}, {"modules_to_save", {"interval_embedding"}},
+                           {"bias", "none"}, {"lora_dropout", 0.0}};
+    write_text(dir / "adapter" / "adapter_config.json", adapter_config.dump(2) + "\n");
+    write_specs(dir / "adapter" / "adapter_model.safetensors", adapter_specs, o.dtype, o, c, rank, progress);
+    say(cat("adapter/: LoRA rank ", rank, " on ", lora.size(), " projections + interval_embedding"));
+    write_specs(dir / "scheduler.safetensors", scheduler_specs, DType::F32, o, c, rank, progress);
+    say(cat("scheduler.safetensors: ", scheduler_specs.size(), " tensors"));
+  }
 
   const size_t P = size_t(c.proprio_dim), A = size_t(c.action.action_dim);
-  json stats = {{"state", {{"mean", random_vector(o.seed, "stats.state.mean", P, 0.0, 1.0)},
-                           {"std", random_vector(o.seed, "stats.state.std", P, 1.0, 0.5)}}},
-                {"action", {{"mean", random_vector(o.seed, "stats.action.mean", A, 0.0, 1.0)},
-                            {"std", random_vector(o.seed, "stats.action.std", A, 1.0, 0.5)}}}};
+  const bool min_max = o.task == "libero";
+  // z-score (robotwin): the streams are the mean and std. min/max (libero's processor): they are a range's center
+  // m and half-range h, min = m - h, max = m + h, in the engine's form (fastwam-release.md 4.3):
+  // mean = (max + min) / 2, std = (max - min) / 2 - 1e-8 (every range here is >= 1, so no degenerate dim).
+  auto group = [&](const std::string& name, size_t size) {
+    std::vector<double> mean = random_vector(o.seed, "stats." + name + ".mean", size, 0.0, 1.0);
+    std::vector<double> sd = random_vector(o.seed, "stats." + name + ".std", size, 1.0, 0.5);
+    if (min_max)
+      for (size_t i = 0; i < size; ++i) {
+        const double lo = mean[i] - sd[i], hi = mean[i] + sd[i];
+        mean[i] = (hi + lo) / 2, sd[i] = (hi - lo) / 2 - 1e-8;
+      }
+    return json{{"mean", mean}, {"std", sd}};
+  };
+  json stats = {{"state", group("state", P)}, {"action", group("action", A)}};
   // The gate baseline's frozen ECDFs: 256 uniform samples each over the range the metric mostly takes
   // (docs/export-format.md, stats.json), so a synthesized export can run the gate policy.
   constexpr size_t kGateSamples = 256;
   stats["gate"] = {{"coordination", random_vector(o.seed, "stats.gate.coordination", kGateSamples, 0.75, 0.75)},
                    {"visual", random_vector(o.seed, "stats.gate.visual", kGateSamples, 0.5, 0.5)},
                    {"combined", random_vector(o.seed, "stats.gate.combined", kGateSamples, 0.5, 0.5)},
-                   {"arms", robotwin_gate_arms()}, {"max_budget", 10}, {"gamma", 1.6965}};
+                   {"arms", task_gate_arms(o.task)}, {"max_budget", 10}, {"gamma", 1.6965}};
   write_text(dir / "stats.json", stats.dump(2) + "\n");
-  say("stats.json: z-score statistics for state and action, the gate's ECDF samples");
+  say(cat("stats.json: ", min_max ? "min/max" : "z-score", " statistics for state and action, the gate's ECDF samples"));
 }
 
 }  // namespace wam

@@ -16,15 +16,24 @@ namespace wam {
 
 struct SynthOptions {
   std::string family = "fastwam";
-  std::string preset = "tiny";  // tiny | small | base | full
+  std::string preset = "tiny";    // tiny | small | base | full: widths and depths
+  std::string task = "robotwin";  // robotwin | libero: the layout (A, P, latent size, stats, gate arms); docs/synth.md
   uint64_t seed = 0;
   int64_t lora_rank = -1;       // -1: the preset's default (128 for base and full)
   DType dtype = DType::F32;     // of the base and adapter weights: F32 or BF16
   int shards = 1;               // > 1 writes an HF sharded checkpoint with model.safetensors.index.json
+  // The base model alone, as the released FastWAM checkpoints: no adapter/, no scheduler.safetensors, no
+  // interval, scheduler or thresholds section. Its base weights are the student's, byte for byte.
+  bool teacher_only = false;
 };
 
 std::vector<std::string> synth_presets();
-ModelConfig preset_config(const std::string& preset);  // throws for an unknown preset
+std::vector<std::string> synth_tasks();  // robotwin (the default), libero
+// The preset in a task's layout: robotwin 14-D actions and state at the preset's latent size; libero 7-D
+// actions, 8-D state and a 14 x 28 latent (98 video tokens). Throws for an unknown preset or task.
+ModelConfig preset_config(const std::string& preset, const std::string& task = "robotwin");
+// The gate's arms in a task's action layout: robotwin_gate_arms(), or libero's one arm [[0..5]] (gripper 6).
+std::vector<std::vector<int>> task_gate_arms(const std::string& task);
 // The adapted projections: adapter_config.json's target_modules, a PEFT regex over module paths.
 std::string synth_lora_targets();
 

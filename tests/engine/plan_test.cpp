@@ -1,5 +1,6 @@
 // Differential test of the engine: every compiled plan (prologue, the step at each interval, scheduler) run
-// by the executor on every ISA this host has, against the reference executor on the same graph.
+// by the executor on every ISA this host has, against the reference executor on the same graph; tiny and small
+// in both task layouts (RoboTwin, and LIBERO's odd A = 7, P = 8 and 98 video tokens).
 #include "engine/plan.h"
 
 #include <sys/mman.h>
@@ -7,6 +8,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <ostream>
 #include <vector>
 
 #include "engine/arena.h"
@@ -24,14 +26,19 @@ struct Case {
   std::string preset;
   kernels::Isa isa;
   DType dtype;
+  std::string task = "robotwin";  // libero: A = 7, P = 8, 98 video tokens (docs/synth.md)
 };
+
+void PrintTo(const Case& c, std::ostream* os) {
+  *os << c.preset << " " << c.task << " " << kernels::isa_name(c.isa) << " " << dtype_name(c.dtype);
+}
 
 class PlanTest : public ::testing::TestWithParam<Case> {};
 
 TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   const Case c = GetParam();
   WAM_SKIP_UNSUPPORTED_ISA(c.isa);
-  testing::PassFixture f(c.preset);
+  testing::PassFixture f(c.preset, c.task);
   const ModelConfig& config = f.model->config;
   const CompiledModel m = compile_model(config, f.model->student_graphs(), f.model->all_weights(), {false, {1, 2, 4}}, f.ctx.evaluate);
   WeightStorePacked weights(m.weights, c.dtype);
@@ -189,14 +196,17 @@ TEST(PlanJointKeys, AnAttentionReadsTheConcatsParts) {
 
 std::vector<Case> cases() {
   std::vector<Case> out;
-  for (const char* preset : {"tiny", "small"})
-    for (kernels::Isa isa : testing::all_isas())
-      for (DType dtype : {DType::F32, DType::BF16}) out.push_back({preset, isa, dtype});
+  for (const char* task : {"robotwin", "libero"})
+    for (const char* preset : {"tiny", "small"})
+      for (kernels::Isa isa : testing::all_isas())
+        for (DType dtype : {DType::F32, DType::BF16}) out.push_back({preset, isa, dtype, task});
   return out;
 }
 
+// tiny_avx2_f32 (the RoboTwin layout, as before tasks existed), tiny_libero_avx2_f32.
 INSTANTIATE_TEST_SUITE_P(All, PlanTest, ::testing::ValuesIn(cases()), [](const ::testing::TestParamInfo<Case>& info) {
-  return info.param.preset + "_" + std::string(kernels::isa_name(info.param.isa)) + "_" + std::string(dtype_name(info.param.dtype));
+  return info.param.preset + (info.param.task == "robotwin" ? "" : "_" + info.param.task) + "_" +
+         std::string(kernels::isa_name(info.param.isa)) + "_" + std::string(dtype_name(info.param.dtype));
 });
 
 // Pages of [p, p + bytes) that are not resident, from mincore: the arena's own pages, so the count does not

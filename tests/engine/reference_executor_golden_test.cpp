@@ -2,6 +2,8 @@
 // same export files with its own PyTorch modules (float64) and its outputs are committed as goldens. Here
 // the C++ side synthesizes the same export (deterministic), runs the same inputs and must agree within
 // |a - b| <= 1e-5 + 1e-4 |b|. A mismatch after a change to `wam synth` means: regenerate with scripts/make-goldens.
+// Every test runs on every golden file of make_goldens.py (tiny, small: RoboTwin; tiny-libero: LIBERO's A = 7,
+// P = 8 and 98 video tokens); each file's metadata names the export it was made from (preset, task, seed).
 #include <gtest/gtest.h>
 
 #include <nlohmann/json.hpp>
@@ -11,8 +13,12 @@
 #include "importer/export.h"
 #include "importer/safetensors.h"
 #include "importer/synth.h"
+#include <algorithm>
+#include <cctype>
+#include <filesystem>
 #include <set>
 
+#include "kernels/kernels.h"
 #include "runtime/bundle.h"
 #include "runtime/engine_runner.h"
 #include "runtime/reference_runner.h"
@@ -26,16 +32,41 @@ using testing::all_close;
 using testing::kAtol;
 using testing::kRtol;
 
+// The golden files make_goldens.py writes (format anystep-wam-goldens), by file stem, sorted. A file that cannot
+// be read is listed too, so that its tests fail rather than vanish.
+std::vector<std::string> golden_files() {
+  std::vector<std::string> out;
+  for (const auto& entry : std::filesystem::directory_iterator(WAM_GOLDEN_DIR)) {
+    if (entry.path().extension() != ".safetensors") continue;
+    try {
+      const SafetensorsFile file = SafetensorsFile::open(entry.path());
+      const auto it = file.metadata().find("format");
+      if (it == file.metadata().end() || it->second != "anystep-wam-goldens") continue;
+    } catch (const std::exception&) {
+    }
+    out.push_back(entry.path().stem().string());
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// scripts/make-goldens writes these; a golden that goes missing fails here instead of silently running no test.
+TEST(GoldenFiles, EveryPresetAndTaskHasItsGolden) {
+  EXPECT_EQ(golden_files(), (std::vector<std::string>{"small", "tiny", "tiny-libero"}));
+}
+
 class GoldenTest : public ::testing::TestWithParam<std::string> {
  protected:
   static void SetUpTestSuite() {}
 
   void SetUp() override {
-    const std::string preset = GetParam();
-    golden_ = std::make_unique<SafetensorsFile>(SafetensorsFile::open(std::string(WAM_GOLDEN_DIR) + "/" + preset + ".safetensors"));
+    golden_ = std::make_unique<SafetensorsFile>(SafetensorsFile::open(std::string(WAM_GOLDEN_DIR) + "/" + GetParam() + ".safetensors"));
+    const auto& meta = golden_->metadata();
     SynthOptions options;
-    options.preset = preset;
-    options.seed = std::stoull(golden_->metadata().at("export_seed"));
+    options.preset = meta.at("export");
+    // The RoboTwin goldens predate tasks and have no export_task (check_goldens.py reads it the same way).
+    options.task = meta.count("export_task") ? meta.at("export_task") : "robotwin";
+    options.seed = std::stoull(meta.at("export_seed"));
     synthesize_export(dir_ / "export", options);
     model_ = std::make_unique<Export>(load_export(dir_ / "export"));
     TensorMap given = {{"noise", g("input.noise")}, {"text", g("input.text")}, {"text_mask", g("input.text_mask")},
@@ -158,7 +189,7 @@ TEST_P(GoldenTest, AdaptivePolicyMatchesPyTorch) {
   std::set<std::string> branches;
   for (const auto& c : cases) branches.insert(c.at("branch").get<std::string>());
   EXPECT_TRUE(branches.count("intermediate") && branches.count("forced_fallback")) << cases.dump();
-  if (GetParam() == "tiny") {  // small's searched seeds reach no K* = 1
+  if (GetParam() != "small") {  // small's searched seeds reach no K* = 1; tiny's and tiny-libero's reach every branch
     EXPECT_TRUE(branches.count("one") && branches.count("fallback")) << cases.dump();
   }
   const std::filesystem::path bundle = dir_ / "m.wamb";
@@ -218,7 +249,34 @@ TEST_P(GoldenTest, GatePolicyMatchesPyTorch) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Presets, GoldenTest, ::testing::Values("tiny", "small"));
+// The compiled engine (f32 weights) on every ISA this host has: fixed budgets from the golden's inputs against
+// PyTorch, with the tolerance of the reference executor. For tiny-libero this runs the kernels on A = 7 (the
+// action encoder's K and the head's N), P = 8 and 98 video tokens (98 + H keys in every joint attention).
+TEST_P(GoldenTest, EngineFixedBudgetRolloutsMatchPyTorchOnEveryIsa) {
+  const std::filesystem::path bundle = dir_ / "m.wamb";
+  convert_export(dir_ / "export", bundle, {});
+  const std::vector<int> budgets = nlohmann::json::parse(golden_->metadata().at("rollout_budgets")).get<std::vector<int>>();
+  for (kernels::Isa isa : kernels::supported_isas()) {
+    EngineSession engine(EngineModel::load(bundle, EngineOptions{isa, 2}));
+    for (int k : budgets) {
+      const CallOutputs r = testing::run_call(engine, inputs_, testing::fixed_budget(k));
+      const std::string id = "rollout." + std::to_string(k);
+      const std::string where = id + " on " + std::string(kernels::isa_name(isa));
+      EXPECT_EQ(r.view.evaluations, k) << where;
+      EXPECT_TRUE(all_close(r.preview, g(id + ".preview"), kAtol, kRtol)) << where;
+      EXPECT_TRUE(all_close(r.action_normalized, g(id + ".action_normalized"), kAtol, kRtol)) << where;
+      EXPECT_TRUE(all_close(r.action, g(id + ".action"), kAtol, kRtol)) << where;
+    }
+  }
+}
+
+// Test names: Goldens/GoldenTest.X/tiny, .../small, .../tiny_libero.
+INSTANTIATE_TEST_SUITE_P(Goldens, GoldenTest, ::testing::ValuesIn(golden_files()), [](const ::testing::TestParamInfo<std::string>& info) {
+  std::string name = info.param;
+  for (char& ch : name)
+    if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
+  return name;
+});
 
 }  // namespace
 }  // namespace wam

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "base/error.h"
+#include "importer/config.h"
 #include "importer/name_map.h"
 #include "importer/safetensors.h"
 #include "importer/synth.h"
@@ -568,6 +569,126 @@ TEST_F(ExportTest, SynthIsDeterministicPerSeed) {
   EXPECT_FALSE(other.at("model.safetensors") == a.at("model.safetensors"));
   EXPECT_FALSE(other.at("adapter/adapter_model.safetensors") == a.at("adapter/adapter_model.safetensors"));
   EXPECT_FALSE(other.at("stats.json") == a.at("stats.json"));
+}
+
+
+// --task: the two FastWAM release layouts (docs/synth.md) ---------------------------------------------------
+
+// The LIBERO layout imports and validates: 7-D actions, 8-D state, a 14 x 28 latent of 98 video tokens, with
+// the preset's widths and depths, and every shape that follows from them (encoders, heads, scheduler groups,
+// stats, the gate's one arm).
+TEST_F(ExportTest, SynthLiberoTaskImportsWithItsShapes) {
+  for (const char* preset : {"tiny", "small"}) {
+    SCOPED_TRACE(preset);
+    SynthOptions o;
+    o.preset = preset;
+    o.task = "libero";
+    const fs::path dir = synth(std::string("libero-") + preset, o);
+    const Export ex = load_export(dir);
+    const ModelConfig robotwin = preset_config(preset);
+    const ModelConfig& c = ex.config;
+    EXPECT_EQ(c.action.action_dim, 7);
+    EXPECT_EQ(c.proprio_dim, 8);
+    EXPECT_EQ(c.latent_h, 14);
+    EXPECT_EQ(c.latent_w, 28);
+    EXPECT_EQ(c.video_tokens(), 98);
+    for (auto [got, want] : {std::pair{c.video.hidden_dim, robotwin.video.hidden_dim}, {c.action.hidden_dim, robotwin.action.hidden_dim},
+                             {c.video.ffn_dim, robotwin.video.ffn_dim}, {c.action.num_heads, robotwin.action.num_heads},
+                             {c.action.head_dim, robotwin.action.head_dim}, {c.action.num_layers, robotwin.action.num_layers},
+                             {c.action.horizon, robotwin.action.horizon}, {c.text_len, robotwin.text_len},
+                             {c.video.in_dim, robotwin.video.in_dim}, {c.scheduler.width, robotwin.scheduler.width}})
+      EXPECT_EQ(got, want);
+    const int64_t C = c.action.hidden_dim, W = c.scheduler.width;
+    EXPECT_EQ(ex.weights.at("mixtures.action.action_encoder.weight").shape(), (Shape{C, 7}));
+    EXPECT_EQ(ex.weights.at("mixtures.action.head.weight").shape(), (Shape{7, C}));
+    EXPECT_EQ(ex.weights.at("mixtures.action.head.bias").shape(), (Shape{7}));
+    EXPECT_EQ(ex.weights.at("proprio_encoder.weight").shape(), (Shape{c.video.text_dim, 8}));
+    EXPECT_EQ(ex.weights.at("mixtures.video.patch_embedding.weight").shape(), (Shape{c.video.hidden_dim, c.video.in_dim, 1, 2, 2}));
+    EXPECT_EQ(ex.scheduler_weights.at("groups.action_velocity.weight").shape(), (Shape{W, 14}));  // 2A
+    EXPECT_EQ(ex.scheduler_weights.at("groups.state.weight").shape(), (Shape{W, 8}));
+    // The step reads 98 rows of cached video keys per layer.
+    const ModelGraphs g = ex.student_graphs();
+    const ValueId k = g.step.find("video.0.k");
+    ASSERT_GE(k, 0);
+    EXPECT_EQ(g.step.value(k).shape, (Shape{98, c.action.num_heads * c.action.head_dim}));
+    // Stats in the layout; min/max translated: std + 1e-8 is the half-range, at least 0.5 here.
+    EXPECT_EQ(ex.stats.state_mean.size(), 8u);
+    EXPECT_EQ(ex.stats.state_std.size(), 8u);
+    EXPECT_EQ(ex.stats.action_mean.size(), 7u);
+    EXPECT_EQ(ex.stats.action_std.size(), 7u);
+    for (double sd : ex.stats.action_std) EXPECT_TRUE(sd >= 0.5 - 1e-8 && sd < 1.5) << sd;
+    ASSERT_TRUE(ex.stats.has_gate());
+    EXPECT_EQ(ex.stats.gate->arms, (std::vector<std::vector<int>>{{0, 1, 2, 3, 4, 5}}));
+    // The arms are written out: A != 14 has no default.
+    const json stats = json::parse(read_bytes(dir / "stats.json"));
+    EXPECT_EQ(stats.at("gate").at("arms"), json::parse("[[0, 1, 2, 3, 4, 5]]"));
+    const json config = json::parse(read_bytes(dir / "config.json"));
+    EXPECT_EQ(config.at("synth").at("task"), "libero");
+    EXPECT_EQ(config.at("synth").at("preset"), preset);
+  }
+}
+
+// robotwin is the default task; it records itself, and the two tasks share every weight whose shape the
+// layout does not touch (one generator stream per tensor name).
+TEST_F(ExportTest, SynthTasksShareWhatTheLayoutDoesNotChange) {
+  SynthOptions robotwin;
+  robotwin.task = "robotwin";
+  const auto explicit_robotwin = tree_of(synth("robotwin", robotwin));
+  const auto by_default = tree_of(tiny());
+  EXPECT_EQ(keys_of(explicit_robotwin), keys_of(by_default));
+  for (const auto& [file, bytes] : by_default) EXPECT_TRUE(explicit_robotwin.at(file) == bytes) << file;
+  EXPECT_EQ(json::parse(by_default.at("config.json")).at("synth").at("task"), "robotwin");
+  EXPECT_EQ(json::parse(by_default.at("stats.json")).at("gate").at("arms"), json::parse("[[0, 1, 2, 3, 4, 5], [7, 8, 9, 10, 11, 12]]"));
+
+  SynthOptions libero;
+  libero.task = "libero";
+  const Export a = load_export(tiny()), b = load_export(synth("libero", libero));
+  EXPECT_EQ(keys_of(a.weights), keys_of(b.weights));
+  std::set<std::string> reshaped;
+  for (const auto& [name, t] : a.weights) {
+    const Tensor& u = b.weights.at(name);
+    if (t.shape() != u.shape()) reshaped.insert(name);
+    else EXPECT_TRUE(bytes_of(t) == bytes_of(u)) << name;
+  }
+  EXPECT_EQ(reshaped, (std::set<std::string>{"mixtures.action.action_encoder.weight", "mixtures.action.head.weight",
+                                             "mixtures.action.head.bias", "proprio_encoder.weight"}));
+}
+
+// Every preset takes the LIBERO layout and keeps everything else: the 14 x 28 latent divides into 98 patches.
+TEST(SynthPresets, EveryPresetHasBothTaskLayouts) {
+  for (const std::string& preset : synth_presets()) {
+    SCOPED_TRACE(preset);
+    const ModelConfig robotwin = preset_config(preset, "robotwin"), libero = preset_config(preset, "libero");
+    EXPECT_EQ(robotwin.action.action_dim, 14);
+    EXPECT_EQ(robotwin.proprio_dim, 14);
+    EXPECT_EQ(libero.action.action_dim, 7);
+    EXPECT_EQ(libero.proprio_dim, 8);
+    EXPECT_EQ(libero.latent_h % libero.video.patch_size[1], 0);
+    EXPECT_EQ(libero.latent_w % libero.video.patch_size[2], 0);
+    EXPECT_EQ(libero.video_tokens(), 98);
+    // Apart from the layout, the same config (config_to_json of both, with the layout's fields set equal).
+    ModelConfig same = libero;
+    same.action.action_dim = robotwin.action.action_dim, same.proprio_dim = robotwin.proprio_dim;
+    same.latent_h = robotwin.latent_h, same.latent_w = robotwin.latent_w;
+    EXPECT_EQ(config_to_json(same), config_to_json(robotwin));
+  }
+  EXPECT_EQ(preset_config("base", "robotwin").video_tokens(), 120);  // FastWAM's RoboTwin 24 x 20
+  EXPECT_EQ(task_gate_arms("robotwin"), robotwin_gate_arms());
+  EXPECT_EQ(task_gate_arms("libero"), (std::vector<std::vector<int>>{{0, 1, 2, 3, 4, 5}}));
+}
+
+TEST_F(ExportTest, SynthRefusesAnUnknownTask) {
+  SynthOptions o;
+  o.task = "mujoco";
+  try {
+    synthesize_export(tmp_ / "bad-task", o);
+    ADD_FAILURE() << "synthesize_export accepted task 'mujoco'";
+  } catch (const Error& e) {
+    EXPECT_THAT(std::string(e.what()), AllOf(HasSubstr("'mujoco'"), HasSubstr("robotwin or libero")));
+  }
+  EXPECT_FALSE(fs::exists(tmp_ / "bad-task"));
+  EXPECT_THROW(preset_config("tiny", "mujoco"), Error);
+  EXPECT_EQ(synth_tasks(), (std::vector<std::string>{"robotwin", "libero"}));
 }
 
 }  // namespace

@@ -1,5 +1,5 @@
 // The attention entry of every ISA's table against the reference executor's Attention: the real action step
-// (32 queries over 120 video + 32 action keys, 24 heads of 128), masks per key and per query, strided q/k/v/out,
+// (32 queries over 120 video + 32 action keys, 24 heads of 128; LIBERO's 98 + 32), masks per key and per query, strided q/k/v/out,
 // head ranges that must reproduce one whole call bit for bit, fully masked queries and NaN propagation.
 #include <gtest/gtest.h>
 #include <pthread.h>
@@ -40,6 +40,11 @@ const AttnCase kCases[] = {
     {9, 25, 2, 48, MaskKind::per_query, false},  // head_dims whose P.V tiles end in a part tile
     {17, 49, 2, 80, MaskKind::per_key, true},
     {16, 24, 1, 112, MaskKind::none, false},
+    // LIBERO's 14 x 28 latent: 98 video tokens, a multiple of no key block (AVX-512 32, AVX2 24) nor of 16.
+    {32, 130, 24, 128, MaskKind::none, true},  // the action step: 32 queries over 98 video + 32 action keys
+    {98, 98, 4, 128, MaskKind::none, false},   // the video prefix's self-attention
+    {32, 130, 4, 32, MaskKind::none, true},    // the small preset's action step
+    {98, 98, 4, 32, MaskKind::none, true},
 };
 
 constexpr float kSentinel = -12345.5f;
@@ -204,7 +209,8 @@ TEST_P(AttentionTest, TwoPartKeysGiveSameBytes) {
     SCOPED_TRACE(describe(c));
     const AttnProblem p(c, 9);
     const std::vector<float> whole = p.run(table(), {{0, c.heads}});
-    for (int64_t tk_head : {int64_t(1), c.tk / 2, c.tk - 1, c.tk == 152 ? int64_t(120) : c.tk - 1}) {
+    // ... and where the video keys end: 120 (RoboTwin) or 98 (LIBERO) before the 32 action keys.
+    for (int64_t tk_head : {int64_t(1), c.tk / 2, c.tk - 1, c.tk == 152 ? int64_t(120) : c.tk == 130 ? int64_t(98) : c.tk - 1}) {
       const std::vector<float> parts = p.run(table(), {{0, c.heads}}, tk_head);
       ASSERT_EQ(std::memcmp(parts.data(), whole.data(), whole.size() * sizeof(float)), 0) << "keys split at " << tk_head;
     }

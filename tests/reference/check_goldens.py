@@ -4,11 +4,14 @@
 Usage: check_goldens.py WAM_BINARY GOLDEN_DIR
 
 For each committed golden file it synthesizes the export the file names in its metadata (`export`,
-`export_seed`) with WAM_BINARY, reruns make_goldens.py with the same input seed (for the gate golden, format
+`export_seed`, and `export_task`, robotwin when absent) with WAM_BINARY, reruns make_goldens.py with the same input seed (for the gate golden, format
 `anystep-gate-golden`: reruns gate_reference.py with its seed), and compares: the same tensor
 names, dtypes, shapes and metadata, and values equal within 1e-7 + 1e-6 |b| (float64 PyTorch may differ in the
-last bits between BLAS builds; anything larger means the goldens are stale: run scripts/make-goldens).
+last bits between BLAS builds and CPUs; anything larger means the goldens are stale: run scripts/make-goldens).
+Metadata values that are JSON are compared as JSON, their non-integer numbers (such as gate_cases' raw metrics,
+computed from those float64 results) within the same tolerance; everything else in them must be equal.
 """
+import json
 import os
 import subprocess
 import sys
@@ -18,6 +21,40 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import safetensors_io  # noqa: E402
+
+
+def _close(a, b):
+    """JSON values: integers, strings, booleans and null equal; other numbers within the tensors' tolerance."""
+    if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
+        return a == b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        if isinstance(a, int) and isinstance(b, int):
+            return a == b
+        return abs(a - b) <= 1e-7 + 1e-6 * abs(b)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    return a == b
+
+
+def metadata_differences(fresh, committed):
+    """The metadata keys whose values differ (see the module docstring), sorted."""
+    keys = []
+    for key in sorted(set(fresh) | set(committed)):
+        if key not in fresh or key not in committed:
+            keys.append(key)
+            continue
+        a, b = fresh[key], committed[key]
+        if a == b:
+            continue
+        try:
+            same = _close(json.loads(a), json.loads(b))
+        except ValueError:  # plain strings (format, notes, export)
+            same = False
+        if not same:
+            keys.append(key)
+    return keys
 
 
 def main():
@@ -36,13 +73,16 @@ def main():
                                 "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
             else:
                 export = os.path.join(tmp, "export")
-                subprocess.run([wam, "synth", "--preset", meta["export"], "--seed", meta["export_seed"], "-o", export],
+                task = meta.get("export_task", "robotwin")  # the goldens from before `--task` have no such key
+                subprocess.run([wam, "synth", "--preset", meta["export"], "--task", task, "--seed", meta["export_seed"],
+                                "-o", export],
                                check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 subprocess.run([sys.executable, os.path.join(here, "make_goldens.py"), export, fresh_path,
                                 "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
             fresh, fresh_meta = safetensors_io.read(fresh_path)
-        if fresh_meta != meta:
-            failures.append(f"{name}: metadata differs")
+        differing = metadata_differences(fresh_meta, meta)
+        if differing:
+            failures.append(f"{name}: metadata differs: {differing}")
         if sorted(fresh) != sorted(committed):
             failures.append(f"{name}: tensor names differ: {sorted(set(fresh) ^ set(committed))}")
             continue

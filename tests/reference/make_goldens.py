@@ -51,6 +51,9 @@ def gate_cases(ref, export_dir):
     One case per range of N (1, 2..5, 6..K) where the seeds reach it, each keeping GATE_MARGIN."""
     with open(os.path.join(export_dir, "stats.json")) as f:
         gate = json.load(f)["gate"]
+    action_dim = ref.config["action"]["action_dim"]
+    if "arms" not in gate and action_dim != 14:  # as importer/export.cpp parse_gate: only A = 14 has default arms
+        raise SystemExit(f"{export_dir}/stats.json: gate.arms: missing; it may be left out only for action_dim 14, not {action_dim}")
     arms = gate.get("arms", gate_reference.ROBOTWIN_ARMS)
 
     def margin(x, samples):
@@ -274,6 +277,10 @@ def main(argv=None):
         meta["export"] = str(synth["preset"])
     if "seed" in synth:
         meta["export_seed"] = str(synth["seed"])
+    # The task layout (`wam synth --task`); robotwin, the default, is left out (check_goldens.py assumes it when
+    # absent), so the RoboTwin goldens keep the metadata they had before tasks existed.
+    if synth.get("task", "robotwin") != "robotwin":
+        meta["export_task"] = str(synth["task"])
     safetensors_io.write(args.out, final, meta)
 
     # report (warnings only: an export with zero-initialised LoRA B legitimately has student == teacher)

@@ -36,26 +36,26 @@ nlohmann::json read_json(const fs::path& path) {
 
 void write_json(const fs::path& path, const nlohmann::json& j) { std::ofstream(path) << j.dump(2) << "\n"; }
 
-// A student export's base model as a teacher-only export: its base weights and stats, and a config without
-// the interval, scheduler and thresholds sections (what scripts/import-fastwam writes for a release).
-void make_teacher_only(const fs::path& student, const fs::path& out) {
-  fs::create_directories(out);
-  fs::copy_file(student / "model.safetensors", out / "model.safetensors");
-  fs::copy_file(student / "stats.json", out / "stats.json");
-  nlohmann::json config = read_json(student / "config.json");
-  for (const char* key : {"interval", "scheduler", "thresholds", "synth"}) config.erase(key);
-  config["source"] = {{"converter", "teacher_only_test"}, {"step", 7}, {"stats_keys", {"global_mean", "global_std"}}};
-  write_json(out / "config.json", config);
+std::string file_bytes(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
 }
 
 class TeacherOnlyTest : public ::testing::Test {
  protected:
-  static void SetUpTestSuite() {
+  // Made once, by the first test: in SetUp, so that a failure fails the test (from SetUpTestSuite it would
+  // only mark the tests skipped).
+  void SetUp() override {
+    if (dir_) return;
     dir_ = new testing::TempDir();
     SynthOptions o;
     o.preset = "tiny";
     synthesize_export(*dir_ / "student", o);
-    make_teacher_only(*dir_ / "student", *dir_ / "teacher");
+    o.teacher_only = true;  // what scripts/import-fastwam writes for a release, with a source as it records one
+    synthesize_export(*dir_ / "teacher", o);
+    nlohmann::json config = read_json(*dir_ / "teacher" / "config.json");
+    config["source"] = {{"converter", "teacher_only_test"}, {"step", 7}, {"stats_keys", {"global_mean", "global_std"}}};
+    write_json(*dir_ / "teacher" / "config.json", config);
     ConvertOptions co;
     convert_export(*dir_ / "teacher", *dir_ / "teacher.wamb", co);
   }
@@ -64,6 +64,21 @@ class TeacherOnlyTest : public ::testing::Test {
   static testing::TempDir* dir_;
 };
 testing::TempDir* TeacherOnlyTest::dir_ = nullptr;
+
+TEST_F(TeacherOnlyTest, SynthWritesTheStudentsBaseModelAlone) {
+  EXPECT_FALSE(fs::exists(path("teacher") / "adapter"));
+  EXPECT_FALSE(fs::exists(path("teacher") / "scheduler.safetensors"));
+  EXPECT_EQ(file_bytes(path("teacher") / "model.safetensors"), file_bytes(path("student") / "model.safetensors"));
+  EXPECT_EQ(file_bytes(path("teacher") / "stats.json"), file_bytes(path("student") / "stats.json"));
+  const nlohmann::json config = read_json(path("teacher") / "config.json");
+  for (const char* key : {"interval", "scheduler", "thresholds"}) EXPECT_FALSE(config.contains(key)) << key;
+  EXPECT_EQ(config.at("synth").at("teacher_only"), true);
+  SynthOptions o;
+  o.teacher_only = true;
+  o.lora_rank = 8;
+  testing::TempDir dir;
+  EXPECT_TRUE(throws_with([&] { synthesize_export(dir / "x", o); }, {"--lora-rank", "no adapter"}));
+}
 
 TEST_F(TeacherOnlyTest, ImportsWithoutAdapterSchedulerOrInterval) {
   const Export ex = load_export(path("teacher"));

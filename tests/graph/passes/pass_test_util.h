@@ -1,5 +1,6 @@
-// Shared by the pass tests: a synthesized tiny (or small) export, its graphs, and a reference-executor
-// evaluator, so that each pass is checked numerically before and after on the real model's graphs.
+// Shared by the pass tests: a synthesized tiny (or small) export, in the RoboTwin (or LIBERO) layout, its
+// graphs, and a reference-executor evaluator, so that each pass is checked numerically before and after on the
+// real model's graphs.
 #pragma once
 
 #include <gtest/gtest.h>
@@ -15,9 +16,10 @@
 namespace wam::testing {
 
 struct PassFixture {
-  explicit PassFixture(const std::string& preset = "tiny") {
+  explicit PassFixture(const std::string& preset = "tiny", const std::string& task = "robotwin") {
     SynthOptions options;
     options.preset = preset;
+    options.task = task;
     synthesize_export(dir / "export", options);
     model = std::make_unique<Export>(load_export(dir / "export"));
     weights = model->weights;
