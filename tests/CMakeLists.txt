@@ -58,6 +58,19 @@ add_test(NAME goldens_reproducible
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/check_goldens.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR}/tests/reference/goldens)
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 
+# scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
+# (tests/reference/make_release_fixture.py): every output rule and every refusal.
+add_test(NAME import_fastwam
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(import_fastwam PROPERTIES TIMEOUT 600)
+
+# The released checkpoints end to end: a tiny checkpoint in upstream's layout through scripts/import-fastwam,
+# wam convert and wam run --policy fixed:K (K = 1, 2, 4, 10; RoboTwin and LIBERO), against an independent
+# PyTorch implementation of upstream's infer_action (tests/reference/upstream_fastwam.py).
+add_test(NAME release_end_to_end
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/release_end_to_end_test.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR})
+set_tests_properties(release_end_to_end PROPERTIES TIMEOUT 600)
+
 wam_test(plan_test
   SOURCES engine/plan_test.cpp
   LIBS wam_runtime)
