@@ -2,6 +2,7 @@
 // Every failure a user can cause must exit 1 with one line "wam: error: ..." on stderr naming what is wrong.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -11,6 +12,9 @@
 #include <sstream>
 #include <string>
 #include <vector>
+
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include "importer/safetensors.h"
 #include "tests/safetensors_util.h"
@@ -265,6 +269,51 @@ TEST_F(Cli, SynthRefusesANonEmptyDirectory) {
 TEST_F(Cli, SynthBadOptions) {
   EXPECT_TRUE(fails_with({"synth", "--preset", "huge", "-o", (tmp / "x").string()}, {"huge"}));
   EXPECT_TRUE(fails_with({"synth", "--dtype", "f16", "-o", (tmp / "y").string()}, {"--dtype", "f16"}));
+  EXPECT_TRUE(fails_with({"synth", "--task", "mujoco", "-o", (tmp / "z").string()}, {"'mujoco'", "robotwin or libero"}));
+  EXPECT_FALSE(fs::exists(tmp / "z"));
+}
+
+// `wam synth --task libero`: FastWAM's LIBERO layout (7-D actions, 8-D state, a 14 x 28 latent), which the
+// whole chain takes: inspect validates it, the reference executor and the engine run it, in its shapes.
+TEST_F(Cli, SynthLiberoTaskInspectsConvertsAndRuns) {
+  const Result help = wam({"synth", "--help"});
+  EXPECT_EQ(help.code, 0) << help;
+  for (const char* part : {"--task", "robotwin", "libero"}) EXPECT_NE(help.out.find(part), std::string::npos) << part << "\n" << help;
+
+  const fs::path dir = tmp / "libero";
+  const Result r = wam({"synth", "--preset", "tiny", "--task", "libero", "-o", dir.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  const json config = json::parse(read_text_file(dir / "config.json"));
+  EXPECT_EQ(config["action"]["action_dim"], 7);
+  EXPECT_EQ(config["context"]["proprio_dim"], 8);
+  EXPECT_EQ(config["observation"]["latent_h"], 14);
+  EXPECT_EQ(config["observation"]["latent_w"], 28);
+  EXPECT_EQ(config["synth"]["task"], "libero");
+  EXPECT_EQ(json::parse(read_text_file(dir / "stats.json"))["gate"]["arms"], json::parse("[[0, 1, 2, 3, 4, 5]]"));
+  const Result inspect = wam({"inspect", dir.string(), "--json"});
+  ASSERT_EQ(inspect.code, 0) << inspect;
+  EXPECT_EQ(json::parse(inspect.out)["lora"]["applied"], 23);
+
+  const fs::path bundle = tmp / "libero.wamb";
+  const Result convert = wam({"convert", dir.string(), "-o", bundle.string()});
+  ASSERT_EQ(convert.code, 0) << convert;
+  const fs::path reference = tmp / "reference.safetensors", engine = tmp / "engine.safetensors";
+  const Result ref = wam({"run", dir.string(), "--policy", "fixed:4", "--seed", "2", "-o", reference.string()});
+  ASSERT_EQ(ref.code, 0) << ref;
+  const Result eng = wam({"run", bundle.string(), "--policy", "fixed:4", "--inputs", reference.string(), "-o", engine.string()});
+  ASSERT_EQ(eng.code, 0) << eng;
+  const SafetensorsFile a = SafetensorsFile::open(reference), b = SafetensorsFile::open(engine);
+  EXPECT_EQ(a.entry("noise").shape, (Shape{8, 7}));
+  EXPECT_EQ(a.entry("state").shape, (Shape{8}));
+  EXPECT_EQ(a.entry("obs_latent").shape, (Shape{8, 1, 14, 28}));
+  for (const char* name : {"action", "action_normalized", "preview"}) {
+    EXPECT_EQ(a.entry(name).shape, (Shape{8, 7})) << name;
+    EXPECT_EQ(b.entry(name).shape, (Shape{8, 7})) << name;
+    EXPECT_TRUE(testing::all_close(b.tensor(name), a.tensor(name), testing::kAtol, testing::kRtol)) << name;
+  }
+  const fs::path gate = tmp / "gate.safetensors";
+  const Result g = wam({"run", bundle.string(), "--policy", "gate", "-o", gate.string(), "--json"});
+  ASSERT_EQ(g.code, 0) << g;
 }
 
 TEST_F(Cli, RunRejectsBadPolicies) {
@@ -392,6 +441,22 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
     EXPECT_TRUE(p["scheduler_ms"].contains("p99"));
   }
   EXPECT_GT(fs::file_size(plot), 1000u);
+  // Interleaved: every round runs each of the 5 rows once, so each row's 3 timed calls are one per round, and
+  // together the rows' positions are the whole run 0..14.
+  EXPECT_EQ(j["interleaved"], true);
+  std::vector<int> positions;
+  for (const char* kind : {"budgets", "policies"})
+    for (const auto& row : j[kind]) {
+      ASSERT_EQ(row["sequence"].size(), 3u) << row.dump();
+      for (int round = 0; round < 3; ++round) {
+        const int at = row["sequence"][size_t(round)].get<int>();
+        EXPECT_EQ(at / 5, round) << row.dump();
+        positions.push_back(at);
+      }
+    }
+  std::sort(positions.begin(), positions.end());
+  for (int i = 0; i < 15; ++i) EXPECT_EQ(positions[size_t(i)], i);
+  EXPECT_NE(r.out.find("rows interleaved call by call"), std::string::npos) << r;
   // The profile of the timed calls: one call event per timed call of every row, ops with FLOPs.
   EXPECT_EQ(j["profile"]["calls"]["fixed"]["count"], 9);
   EXPECT_EQ(j["profile"]["calls"]["adaptive"]["count"], 3);
@@ -442,6 +507,97 @@ TEST_F(Cli, InspectAndBenchSayWhenPackedWeightsAreMisaligned) {
   ASSERT_EQ(bench.code, 0) << bench;
   EXPECT_NE(bench.err.find("are not 64-byte aligned (written by an older wam): its GEMMs run slower; convert it again"),
             std::string::npos) << bench;
+}
+
+// --inputs may be repeated (the instruction's text from one file, the observation from another), as a user of
+// the released checkpoints has them; the run equals one with a single file, and overlapping files are refused.
+TEST_F(Cli, RunTakesItsInputsFromSeveralFiles) {
+  const fs::path first = tmp / "first.safetensors";
+  ASSERT_EQ(wam({"run", bundle().string(), "--policy", "fixed:2", "-o", first.string(), "--seed", "5"}).code, 0);
+  const SafetensorsFile all = SafetensorsFile::open(first);
+  const fs::path text = tmp / "text.safetensors", rest = tmp / "rest.safetensors";
+  write_safetensors(text, {{"text", all.tensor("text")}});
+  write_safetensors(rest, {{"noise", all.tensor("noise")}, {"state", all.tensor("state")}, {"obs_latent", all.tensor("obs_latent")}});
+  const fs::path second = tmp / "second.safetensors";
+  const Result r = wam({"run", bundle().string(), "--policy", "fixed:2", "--inputs", text.string(), "--inputs", rest.string(),
+                        "-o", second.string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_FALSE(json::parse(r.out).contains("generated_inputs")) << r.out;
+  EXPECT_EQ(SafetensorsFile::open(second).tensor("action").to_f32(), all.tensor("action").to_f32());
+  EXPECT_TRUE(fails_with({"run", bundle().string(), "--inputs", text.string(), "--inputs", first.string(), "-o", second.string()},
+                         {first.string(), "'text'", "also in " + text.string()}));
+}
+
+// --mlock locks the bundle in memory; a lock the system refuses (RLIMIT_MEMLOCK of 64 KiB, and for root
+// without CAP_IPC_LOCK, which would ignore the limit) is one clear error naming the limit, not a crash.
+TEST_F(Cli, MlockLocksTheWeightsOrSaysWhyNot) {
+  const std::string out = (tmp / "out.safetensors").string();
+  Result r = wam({"run", bundle().string(), "--mlock", "-o", out});
+  ASSERT_EQ(r.code, 0) << r;
+  r = wam({"bench", bundle().string(), "--mlock", "--budgets", "1", "--policy", "adaptive", "--calls", "1", "--warmup", "0"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.out.find("weights locked in memory (--mlock)"), std::string::npos) << r;
+
+  const std::string limited = std::string(::geteuid() == 0 ? "setpriv --bounding-set=-ipc_lock " : "") + "sh -c " +
+                              testing::shell_quote("ulimit -l 64 && exec " + testing::shell_quote(WAM_CLI) + " run " +
+                                                   testing::shell_quote(bundle().string()) + " --mlock -o " +
+                                                   testing::shell_quote(out + ".2"));
+  const fs::path err = tmp / "mlock-stderr.txt";
+  const int status = std::system((limited + " 2>" + testing::shell_quote(err.string()) + " >/dev/null </dev/null").c_str());
+  ASSERT_TRUE(WIFEXITED(status)) << limited;
+  EXPECT_EQ(WEXITSTATUS(status), 1) << read_text_file(err);
+  const std::string message = read_text_file(err);
+  EXPECT_EQ(message.rfind("wam: error: " + bundle().string() + ": cannot lock its ", 0), 0u) << message;
+  EXPECT_NE(message.find("this process may lock 65536 bytes (RLIMIT_MEMLOCK)"), std::string::npos) << message;
+  EXPECT_FALSE(fs::exists(out + ".2"));
+  EXPECT_TRUE(fails_with({"run", model().string(), "--mlock", "-o", out}, {"--mlock", "export directory"}));
+}
+
+// A teacher-only model (the released checkpoints' kind) through every command a user runs on one.
+TEST_F(Cli, TeacherOnlySynthInspectConvertRunAndBench) {
+  const fs::path dir = tmp / "teacher", bundle = tmp / "teacher.wamb";
+  ASSERT_EQ(wam({"synth", "--preset", "tiny", "--teacher-only", "-o", dir.string()}).code, 0);
+  Result r = wam({"inspect", dir.string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  json j = json::parse(r.out);
+  EXPECT_EQ(j["model"]["teacher_only"], true);
+  EXPECT_EQ(j["model"]["default_policy"], "fixed:10");
+  EXPECT_FALSE(j["graphs"].contains("scheduler"));
+  r = wam({"inspect", dir.string()});
+  EXPECT_NE(r.out.find("model: teacher-only (the base model alone"), std::string::npos) << r;
+  EXPECT_NE(r.out.find("lora: none (no adapter/)"), std::string::npos) << r;
+  EXPECT_TRUE(fails_with({"inspect", dir.string(), "--graph", "scheduler"}, {"has no scheduler", "teacher-only"}));
+
+  r = wam({"convert", dir.string(), "-o", bundle.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.err.find("a teacher-only model"), std::string::npos) << r;
+  r = wam({"inspect", bundle.string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  j = json::parse(r.out);
+  EXPECT_EQ(j["model"]["teacher_only"], true);
+  EXPECT_FALSE(j["plans"].contains("scheduler"));
+
+  const fs::path out = tmp / "out.safetensors";
+  r = wam({"run", bundle.string(), "-o", out.string(), "--json"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_EQ(json::parse(r.out)["policy"], "fixed:10");
+  EXPECT_EQ(json::parse(r.out)["evaluations"], 10);
+  const SafetensorsFile file = SafetensorsFile::open(out);
+  EXPECT_EQ(file.metadata().at("policy"), "fixed:10");
+  EXPECT_FALSE(file.contains("risk"));
+  EXPECT_FALSE(file.contains("benefit"));
+  // The reference executor on the export agrees, by default too.
+  const fs::path ref = tmp / "ref.safetensors";
+  ASSERT_EQ(wam({"run", dir.string(), "--inputs", out.string(), "-o", ref.string()}).code, 0);
+  EXPECT_TRUE(testing::all_close(SafetensorsFile::open(ref).tensor("action"), file.tensor("action"), testing::kAtol, testing::kRtol));
+
+  EXPECT_TRUE(fails_with({"run", bundle.string(), "--policy", "adaptive", "-o", out.string()},
+                         {"adaptive policy: this model has no scheduler", "teacher-only", "fixed:10"}));
+  EXPECT_TRUE(fails_with({"bench", bundle.string(), "--policy", "adaptive"}, {"--policy", "adaptive needs a scheduler"}));
+  r = wam({"bench", bundle.string(), "--budgets", "1,10", "--calls", "1", "--warmup", "0"});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.err.find("adaptive: not timed"), std::string::npos) << r;
+  EXPECT_EQ(r.out.find("adaptive"), std::string::npos) << r;
 }
 
 }  // namespace
