@@ -348,18 +348,14 @@ def implied(tensors):
                 out.append(("video.patch_size", s[2:], first))
             else:
                 out.append(("action.action_dim", s[1], first))
-        s = _shape(tensors, f"{p}.blocks.0.ffn.0.weight", 2)
-        if s:
-            out.append((f"{e}.ffn_dim", s[0], f"{p}.blocks.0.ffn.0.weight"))
-        s = _shape(tensors, f"{p}.text_embedding.0.weight", 2)
-        if s:
-            out.append((f"{e}.text_dim", s[1], f"{p}.text_embedding.0.weight"))
-        s = _shape(tensors, f"{p}.time_embedding.0.weight", 2)
-        if s:
-            out.append((f"{e}.freq_dim", s[1], f"{p}.time_embedding.0.weight"))
-        s = _shape(tensors, f"{p}.blocks.0.self_attn.norm_q.weight", 1)
-        if s:
-            out.append((f"{e}.num_heads x {e}.head_dim", s[0], f"{p}.blocks.0.self_attn.norm_q.weight"))
+        # (field, tensor, its rank, the dimension that gives the field)
+        for field, tensor, rank, dim in ((f"{e}.ffn_dim", "blocks.0.ffn.0.weight", 2, 0),
+                                         (f"{e}.text_dim", "text_embedding.0.weight", 2, 1),
+                                         (f"{e}.freq_dim", "time_embedding.0.weight", 2, 1),
+                                         (f"{e}.num_heads x {e}.head_dim", "blocks.0.self_attn.norm_q.weight", 1, 0)):
+            s = _shape(tensors, f"{p}.{tensor}", rank)
+            if s:
+                out.append((field, s[dim], f"{p}.{tensor}"))
         indices = set()
         for name in tensors:
             if name.startswith(f"{p}.blocks."):

@@ -188,6 +188,18 @@ class DiTBlock(nn.Module):
         return x
 
 
+def add_wan_conditioning_and_blocks(module, hidden_dim, ffn_dim, text_dim, freq_dim, eps, num_heads, attn_head_dim,
+                                    num_layers):
+    """What both of upstream's experts build alike (WanVideoDiT and ActionDiT): the text and time embeddings, the
+    6-way time projection and the blocks, under upstream's attribute names."""
+    module.text_embedding = nn.Sequential(nn.Linear(text_dim, hidden_dim), nn.GELU(approximate="tanh"),
+                                          nn.Linear(hidden_dim, hidden_dim))
+    module.time_embedding = nn.Sequential(nn.Linear(freq_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim))
+    module.time_projection = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim * 6))
+    module.blocks = nn.ModuleList([DiTBlock(hidden_dim, attn_head_dim, num_heads, ffn_dim, eps)
+                                   for _ in range(num_layers)])
+
+
 class Head(nn.Module):
     """The video head (unused by infer_action, loaded so the state dict is complete)."""
 
@@ -205,13 +217,8 @@ class WanVideoDiT(nn.Module):
         self.hidden_dim, self.freq_dim, self.num_heads = hidden_dim, freq_dim, num_heads
         self.patch_size = tuple(int(p) for p in patch_size)
         self.patch_embedding = nn.Conv3d(in_dim, hidden_dim, kernel_size=self.patch_size, stride=self.patch_size)
-        self.text_embedding = nn.Sequential(nn.Linear(text_dim, hidden_dim), nn.GELU(approximate="tanh"),
-                                            nn.Linear(hidden_dim, hidden_dim))
-        self.time_embedding = nn.Sequential(nn.Linear(freq_dim, hidden_dim), nn.SiLU(),
-                                            nn.Linear(hidden_dim, hidden_dim))
-        self.time_projection = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim * 6))
-        self.blocks = nn.ModuleList([DiTBlock(hidden_dim, attn_head_dim, num_heads, ffn_dim, eps)
-                                     for _ in range(num_layers)])
+        add_wan_conditioning_and_blocks(self, hidden_dim, ffn_dim, text_dim, freq_dim, eps, num_heads, attn_head_dim,
+                                        num_layers)
         self.head = Head(hidden_dim, out_dim, self.patch_size, eps)
         if action_conditioned:  # present in the state dict; never used by infer_action (one frame, no action)
             self.action_embedding = nn.Linear(action_dim, hidden_dim)
@@ -245,13 +252,8 @@ class ActionDiT(nn.Module):
         super().__init__()
         self.hidden_dim, self.freq_dim, self.action_dim = hidden_dim, freq_dim, action_dim
         self.action_encoder = nn.Linear(action_dim, hidden_dim)
-        self.text_embedding = nn.Sequential(nn.Linear(text_dim, hidden_dim), nn.GELU(approximate="tanh"),
-                                            nn.Linear(hidden_dim, hidden_dim))
-        self.time_embedding = nn.Sequential(nn.Linear(freq_dim, hidden_dim), nn.SiLU(),
-                                            nn.Linear(hidden_dim, hidden_dim))
-        self.time_projection = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim * 6))
-        self.blocks = nn.ModuleList([DiTBlock(hidden_dim, attn_head_dim, num_heads, ffn_dim, eps)
-                                     for _ in range(num_layers)])
+        add_wan_conditioning_and_blocks(self, hidden_dim, ffn_dim, text_dim, freq_dim, eps, num_heads, attn_head_dim,
+                                        num_layers)
         self.head = nn.Linear(hidden_dim, action_dim)
         self.freqs = rope_freqs_1d(attn_head_dim, end=1024)
 
