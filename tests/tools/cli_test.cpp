@@ -538,6 +538,17 @@ TEST_F(Cli, MlockLocksTheWeightsOrSaysWhyNot) {
   ASSERT_EQ(r.code, 0) << r;
   EXPECT_NE(r.out.find("weights locked in memory (--mlock)"), std::string::npos) << r;
 
+  EXPECT_TRUE(fails_with({"run", model().string(), "--mlock", "-o", out}, {"--mlock", "export directory"}));
+
+  // The sanitizers' runtimes replace mlock with a no-op that returns 0 (compiler-rt's sanitizer_common), so an
+  // instrumented wam cannot be refused a lock; the plain build, which CI runs first, checks the refusal.
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+  GTEST_SKIP() << "the sanitizer runtime's mlock never fails; the refusal is checked in the plain build";
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer) || __has_feature(thread_sanitizer)
+  GTEST_SKIP() << "the sanitizer runtime's mlock never fails; the refusal is checked in the plain build";
+#endif
+#endif
   const std::string limited = std::string(::geteuid() == 0 ? "setpriv --bounding-set=-ipc_lock " : "") + "sh -c " +
                               testing::shell_quote("ulimit -l 64 && exec " + testing::shell_quote(WAM_CLI) + " run " +
                                                    testing::shell_quote(bundle().string()) + " --mlock -o " +
@@ -550,7 +561,6 @@ TEST_F(Cli, MlockLocksTheWeightsOrSaysWhyNot) {
   EXPECT_EQ(message.rfind("wam: error: " + bundle().string() + ": cannot lock its ", 0), 0u) << message;
   EXPECT_NE(message.find("this process may lock 65536 bytes (RLIMIT_MEMLOCK)"), std::string::npos) << message;
   EXPECT_FALSE(fs::exists(out + ".2"));
-  EXPECT_TRUE(fails_with({"run", model().string(), "--mlock", "-o", out}, {"--mlock", "export directory"}));
 }
 
 // A teacher-only model (the released checkpoints' kind) through every command a user runs on one.
