@@ -84,8 +84,7 @@ void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions
   profiler_ = options.profiler;
   // Indexed by Policy::Kind, the model's default resolved; names must outlive the profiler.
   static constexpr const char* kCallName[] = {"default", "adaptive", "fixed", "gate"};
-  const Policy::Kind kind = options.policy.kind == Policy::Kind::model_default ? runner_->default_policy().kind : options.policy.kind;
-  ProfileScope call(profiler_, ProfileKind::call, kCallName[int(kind)]);
+  ProfileScope call(profiler_, ProfileKind::call, kCallName[int(runner_->resolve(options.policy).kind)]);
   try {
     runner_->run(inputs, outputs, options);
   } catch (...) {

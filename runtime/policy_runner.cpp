@@ -141,7 +141,7 @@ int PolicyRunner::choose(const Inputs& in, Outputs& out, const RunOptions& o, do
 void PolicyRunner::run(const Inputs& in, Outputs& out, const RunOptions& options) {
   const ModelConfig& c = config_;
   RunOptions o = options;
-  if (o.policy.kind == Policy::Kind::model_default) o.policy = default_policy_;
+  o.policy = resolve(options.policy);
   if (o.policy.kind == Policy::Kind::adaptive && !c.has_scheduler)
     fail("adaptive policy: this model has no scheduler (", no_scheduler_reason(c), "); run fixed:K, or leave the policy ",
          "out for the model's default, ", default_policy_.name());

@@ -19,9 +19,11 @@ class PolicyRunner {
  public:
   explicit PolicyRunner(Denoiser& model);
   void run(const Inputs& inputs, Outputs& outputs, const RunOptions& options);
-  // What Policy::Kind::model_default runs on this model: adaptive with a scheduler, else fixed:K with K the
-  // largest budget this model can run (its schedule's intervals all compiled).
-  const Policy& default_policy() const { return default_policy_; }
+  // The policy a call with `policy` runs: itself, or for Policy::Kind::model_default this model's own (adaptive
+  // with a scheduler, else fixed:K with K the largest budget this model can run: its intervals all compiled).
+  const Policy& resolve(const Policy& policy) const {
+    return policy.kind == Policy::Kind::model_default ? default_policy_ : policy;
+  }
 
  private:
   struct Schedule {

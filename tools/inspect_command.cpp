@@ -65,6 +65,8 @@ json inspect_export(const fs::path& dir) {
 
   const ModelGraphs graphs = ex.student_graphs();
   const auto& ac = ex.adapter.config;
+  json graph_sizes = {{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)}};
+  if (ex.config.has_scheduler) graph_sizes["scheduler"] = graph_json(graphs.scheduler);
   return {{"path", dir.string()},
           {"kind", "export"},
           {"family", ex.config.family},
@@ -76,9 +78,7 @@ json inspect_export(const fs::path& dir) {
                     {"applied", ex.adapter.lora.size()}, {"expected", ex.lora_expected}}},
           {"budgets", ex.config.budgets},
           {"model", model_json(ex.config, ex.adapter.lora.size(), ex.config.budgets)},
-          {"graphs", ex.config.has_scheduler ? json{{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)},
-                                                    {"scheduler", graph_json(graphs.scheduler)}}
-                                             : json{{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)}}}};
+          {"graphs", graph_sizes}};
 }
 
 json plan_json(const Plan& p, const Graph& g) {
