@@ -14,21 +14,20 @@
 namespace wam {
 namespace {
 
-// Drops weights no graph reads (base tensors replaced by fused or merged ones).
-TensorMap used_weights(const TensorMap& all, std::initializer_list<const Graph*> fixed, const std::vector<Graph>& steps) {
-  std::set<std::string> names;
-  auto collect = [&](const Graph& g) {
-    for (ValueId id : g.weights()) names.insert(g.value(id).name);
-  };
-  for (const Graph* g : fixed) collect(*g);
-  for (const Graph& g : steps) collect(g);
-  TensorMap out;
-  for (const std::string& name : names) {
+// Keeps what the graphs read: each weight's shape, the recipes of the derived ones, and the given weights that
+// the graphs or those recipes read (a base tensor replaced by a fused or merged one stays only for its recipe).
+void keep_used_weights(CompiledModel& m, const TensorMap& all, const DerivedWeights& derived, const std::vector<const Graph*>& graphs) {
+  std::set<std::string> names, base;
+  for (const Graph* g : graphs)
+    for (ValueId id : g->weights()) names.insert(g->value(id).name);
+  m.derived = derived.needed_by(names, base);
+  for (const std::string& name : base) {
     auto it = all.find(name);
-    if (it == all.end()) fail("compiler: weight '", name, "' is read by a graph but was never provided");
-    out[name] = it->second;
+    if (it == all.end()) fail("compiler: weight '", name, "' is read by a graph or a recipe but was never provided");
+    m.base_weights[name] = it->second;
   }
-  return out;
+  for (const std::string& name : names)
+    m.weight_shapes[name] = m.derived.contains(name) ? m.derived.recipe(name).shape : m.base_weights.at(name).shape();
 }
 
 }  // namespace
@@ -65,9 +64,8 @@ bool same_structure(const Graph& a, const Graph& b) {
 CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs, const TensorMap& weights,
                             const CompileOptions& options, const Evaluator& evaluate, const ModelGraphs* teacher) {
   CompiledModel m;
-  TensorMap all = weights;
   PassContext ctx;
-  ctx.weights = &all;
+  ctx.weights = &weights;
   ctx.evaluate = evaluate;
   Graph prologue = graphs.prologue, step = graphs.step;
 
@@ -124,13 +122,20 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
     m.teacher = std::move(t);
   }
 
-  std::vector<Graph> step_like = m.steps;
-  if (m.teacher) step_like.push_back(m.teacher->step), step_like.push_back(m.teacher->prologue);
-  m.weights = used_weights(all, {&prologue, &m.scheduler}, step_like);
+  std::vector<const Graph*> graphs_read = {&prologue, &m.scheduler};
+  for (const Graph& s : m.steps) graphs_read.push_back(&s);
+  if (m.teacher) graphs_read.push_back(&m.teacher->step), graphs_read.push_back(&m.teacher->prologue);
+  keep_used_weights(m, weights, *ctx.derived, graphs_read);
   m.prologue = std::move(prologue);
   m.report = ctx.report;
   m.report["intervals"] = static_cast<int64_t>(m.intervals.size());
   return m;
+}
+
+TensorMap CompiledModel::resolve_weights() const {
+  std::set<std::string> names;
+  for (const auto& [name, shape] : weight_shapes) names.insert(name);
+  return derived.resolve_all(names, base_weights);
 }
 
 }  // namespace wam

@@ -40,7 +40,18 @@ struct CompiledModel {
   std::vector<Interval> intervals;
   std::vector<Graph> steps;  // steps[i] runs intervals[i]
   Graph scheduler{"scheduler"};
-  TensorMap weights;         // every weight the graphs read (base, LoRA-fused, merged), by name
+  // The weights the graphs read. `weight_shapes` names each with its shape; `weight(name)` is its tensor: a view
+  // of the given ones (`base_weights`) or, for one the passes derived (LoRA-fused, merged), computed now from
+  // its recipe in `derived`, an fp32 copy nothing else keeps (drop it when done: at real size they do not fit
+  // in memory all at once).
+  std::map<std::string, Shape> weight_shapes;
+  TensorMap base_weights;  // the given weights the graphs or the recipes read
+  DerivedWeights derived;  // the recipes of the derived weights the graphs read, and of those they read
+  Tensor weight(const std::string& name) const { return derived.resolve(name, base_weights); }
+  Tensor weight_rows(const std::string& name, int64_t begin, int64_t end) const {  // rows [begin, end) of it
+    return derived.resolve_rows(name, base_weights, begin, end);
+  }
+  TensorMap resolve_weights() const;  // every weight of weight_shapes, computed now: for tests on small models
   std::map<std::string, int64_t> report;
   std::optional<CompiledTeacher> teacher;  // with keep_lora and teacher graphs given
 };

@@ -40,6 +40,16 @@ std::string hex(uint64_t v) {
 
 uint64_t manifest_checksum(const std::string& text) { return fnv1a(text); }
 
+// The most fp32 values of a weight the bundle writer resolves at once (64 MiB).
+constexpr int64_t kPackBlockFloats = int64_t(16) << 20;
+
+// A weight's values as floats: an F32 tensor's own bytes, any other float dtype widened into `widened`.
+const float* f32_values(const Tensor& t, std::vector<float>& widened) {
+  if (t.dtype() == DType::F32) return t.data_as<float>();
+  widened = t.to_f32();
+  return widened.data();
+}
+
 // stats.json's form, so that parse_stats reads the manifest's copy back (the gate section only if present).
 json stats_json(const NormStats& s) {
   json out = {{"state", {{"mean", s.state_mean}, {"std", s.state_std}}}, {"action", {{"mean", s.action_mean}, {"std", s.action_std}}}};
@@ -160,29 +170,41 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   // aligned in the mapping. Misaligned, each weight vector a GEMM loads spans two lines: on Zen 5, 0-4%
   // slower in bf16 and 6-11% in fp32 on one thread (docs/performance.md).
   for (const bool packed_pass : {true, false}) {
-    for (const auto& [name, t] : m.weights) {
+    for (const auto& [name, shape] : m.weight_shapes) {
       if (bool(packed.count(name)) != packed_pass) continue;
+      // Each fill resolves its weight (a derived one, LoRA-fused or merged, is computed there), writes it and
+      // drops it; the fills run one at a time.
       if (packed_pass) {
-        const int64_t n = t.dim(0), k = t.numel() / n;
+        const int64_t n = shape.at(0), k = numel(shape) / n;
         const bool bf16 = options.dtype == DType::BF16;
         const int64_t elements = int64_t(bf16 ? kernels::packed_bf16_elements(n, k) : kernels::packed_f32_elements(n, k));
         specs.push_back({name, options.dtype, {elements}});
+        // In blocks of whole 16-row panels, each contiguous in the packed layout, of at most kPackBlockFloats
+        // (one panel at least): a derived weight's fp32 copy is computed block by block, so the largest (the
+        // layers' cross-attention K/V, merged into one GEMM: [178176, 3072] in `full`) never lives whole.
+        const int64_t block = std::max<int64_t>(1, kPackBlockFloats / (k * kernels::kPanel)) * kernels::kPanel;
         // Init-captures: clang 14 cannot capture a structured binding by name.
-        fills.push_back([t = t, n, k, bf16](std::vector<std::byte>& bytes) {
-          const std::vector<float> values = t.to_f32();
-          if (bf16) kernels::pack_bf16(values.data(), n, k, reinterpret_cast<uint16_t*>(bytes.data()));
-          else kernels::pack_f32(values.data(), n, k, reinterpret_cast<float*>(bytes.data()));
+        fills.push_back([&m, name = name, n, k, bf16, block](std::vector<std::byte>& bytes) {
+          for (int64_t begin = 0; begin < n; begin += block) {
+            const int64_t end = std::min(n, begin + block);
+            const Tensor rows = m.weight_rows(name, begin, end);
+            std::vector<float> widened;
+            const float* values = f32_values(rows, widened);
+            if (bf16) kernels::pack_bf16(values, end - begin, k, reinterpret_cast<uint16_t*>(bytes.data()) + kernels::packed_bf16_elements(begin, k));
+            else kernels::pack_f32(values, end - begin, k, reinterpret_cast<float*>(bytes.data()) + kernels::packed_f32_elements(begin, k));
+          }
         });
-        weight_index[name] = {{"kind", "packed"}, {"shape", t.shape()}, {"dtype", std::string(dtype_name(options.dtype))}};
+        weight_index[name] = {{"kind", "packed"}, {"shape", shape}, {"dtype", std::string(dtype_name(options.dtype))}};
         weight_bytes += uint64_t(elements) * dtype_size(options.dtype);
       } else {
-        specs.push_back({name, DType::F32, t.shape()});
-        fills.push_back([t = t](std::vector<std::byte>& bytes) {
-          const std::vector<float> values = t.to_f32();
-          std::memcpy(bytes.data(), values.data(), bytes.size());
+        specs.push_back({name, DType::F32, shape});
+        fills.push_back([&m, name = name](std::vector<std::byte>& bytes) {
+          const Tensor t = m.weight(name);
+          std::vector<float> widened;
+          std::memcpy(bytes.data(), f32_values(t, widened), bytes.size());
         });
-        weight_index[name] = {{"kind", "plain"}, {"shape", t.shape()}};
-        weight_bytes += uint64_t(t.numel()) * 4;
+        weight_index[name] = {{"kind", "plain"}, {"shape", shape}};
+        weight_bytes += uint64_t(numel(shape)) * 4;
       }
     }
   }
@@ -255,6 +277,9 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
                              });
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   report["convert_seconds"] = seconds;
+  // The most derived weights (fp32 copies, whole or a block of rows) alive at once, compilation included: 1
+  // unless a fused bias was read beside its fused weight (a folded projection with a LoRA bias delta).
+  report["derived_weights_peak_alive"] = m.derived.peak_live_tensors();
   say(cat("done in ", seconds, " s"));
   return report;
 }

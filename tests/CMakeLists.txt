@@ -30,7 +30,7 @@ if(kernel_test_sources)
 endif()
 
 wam_test(graph_test
-  SOURCES graph/ir_test.cpp graph/dump_test.cpp graph/builders/fastwam_test.cpp
+  SOURCES graph/ir_test.cpp graph/derived_weights_test.cpp graph/dump_test.cpp graph/builders/fastwam_test.cpp
   LIBS wam_importer)
 
 wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
@@ -76,7 +76,7 @@ wam_test(plan_test
   LIBS wam_runtime)
 
 wam_test(bundle_test
-  SOURCES runtime/bundle_test.cpp
+  SOURCES runtime/bundle_test.cpp runtime/convert_streaming_test.cpp
   LIBS wam_runtime)
 
 # Its own binary: it replaces the global operator new to count allocations.

@@ -13,7 +13,7 @@ Tensor evaluate_node(const Graph& g, const Node& node, PassContext& ctx) {
   std::vector<ValueId> ids;
   for (ValueId in : node.inputs) {
     const Value& v = g.value(in);
-    const Tensor data = v.role == Role::Constant ? v.data : ctx.weights->at(v.name);
+    const Tensor data = v.role == Role::Constant ? v.data : ctx.weight(v.name);  // a derived one: computed now, dropped after
     const std::string name = "in" + std::to_string(ids.size());
     ids.push_back(one.add_input(name, data.dtype() == DType::U8 ? DType::U8 : DType::F32, v.shape));
     inputs[name] = data.dtype() == DType::U8 || data.dtype() == DType::F32 ? data : Tensor::from_f32(v.shape, data.to_f32());

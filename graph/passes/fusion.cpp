@@ -1,5 +1,6 @@
 #include "graph/passes/fusion.h"
 
+#include <algorithm>
 #include <map>
 
 #include "base/error.h"
@@ -18,6 +19,25 @@ bool plain_linear(const Graph& g, const Node& n) {
          g.value(n.inputs[1]).shape.size() == 2 && g.value(n.inputs[2]).role == Role::Weight;
 }
 
+// Rows [begin, end) of the F32 tensor of `shape` whose rows are those of `parts` (`rows[i]` each), in order.
+// Each part's rows in the block are resolved (a LoRA-fused part's computed) only while they are copied in.
+Tensor concat_rows(const std::vector<std::string>& parts, const std::vector<int64_t>& rows, Shape shape,
+                   const DerivedWeights::Resolver& get, int64_t begin, int64_t end) {
+  const int64_t width = numel(shape) / shape[0];  // elements per row
+  shape[0] = end - begin;
+  Tensor out = Tensor::zeros(DType::F32, shape);
+  float* dst = out.mutable_data_as<float>();
+  int64_t start = 0;  // of part i
+  for (size_t i = 0; i < parts.size(); start += rows[i], ++i) {
+    const int64_t b = std::max(begin, start), e = std::min(end, start + rows[i]);
+    if (b >= e) continue;
+    const std::vector<float> part = get(parts[i], b - start, e - start).to_f32();
+    if (int64_t(part.size()) != (e - b) * width) fail("merging '", parts.front(), "': '", parts[i], "' does not have rows of ", width);
+    std::copy(part.begin(), part.end(), dst + (b - begin) * width);
+  }
+  return out;
+}
+
 // Rule 1: merges Linear nodes with the same input into one Linear and slices.
 void merge_projections(Graph& graph, PassContext& ctx) {
   std::map<ValueId, std::vector<const Node*>> by_input;
@@ -31,7 +51,7 @@ void merge_projections(Graph& graph, PassContext& ctx) {
     for (const Node* n : nodes) member_of[n] = nodes.front();
   }
   if (groups.empty()) return;
-  TensorMap& weights = *ctx.weights;
+  DerivedWeights& derived = *ctx.derived;
   GraphCopier copier(graph, graph.name());
   for (const Node& node : graph.nodes()) {
     auto it = member_of.find(&node);
@@ -46,17 +66,17 @@ void merge_projections(Graph& graph, PassContext& ctx) {
     int64_t rows = 0;
     for (const Node* n : group) rows += graph.value(n->inputs[1]).shape[0];
     const int64_t k = w0.shape[1];
-    if (!weights.count(wname)) {
-      std::vector<float> w, b;
-      for (const Node* n : group) {
-        const std::vector<float> part = weights.at(graph.value(n->inputs[1]).name).to_f32();
-        const std::vector<float> bias = weights.at(graph.value(n->inputs[2]).name).to_f32();
-        w.insert(w.end(), part.begin(), part.end());
-        b.insert(b.end(), bias.begin(), bias.end());
-      }
-      weights[wname] = Tensor::from_f32({rows, k}, w);
-      weights[bname] = Tensor::from_f32({rows}, b);
-    }
+    auto derive = [&](const std::string& name, const Shape& shape, size_t input) {  // the weight (1) or the bias (2)
+      if (derived.contains(name)) return;
+      std::vector<std::string> parts;
+      std::vector<int64_t> part_rows;
+      for (const Node* n : group) parts.push_back(graph.value(n->inputs[input]).name), part_rows.push_back(graph.value(n->inputs[input]).shape[0]);
+      derived.add(name, {shape, parts, [parts, part_rows, shape](const DerivedWeights::Resolver& get, int64_t begin, int64_t end) {
+                           return concat_rows(parts, part_rows, shape, get, begin, end);
+                         }});
+    };
+    derive(wname, {rows, k}, 1);
+    derive(bname, {rows}, 2);
     Graph& t = copier.target();
     const ValueId merged = t.add_node(Op::Linear, node.name + ":merged",
                                       {copier.map(node.inputs[0]), t.add_weight(wname, {rows, k}), t.add_weight(bname, {rows})});
@@ -154,7 +174,6 @@ void fuse_epilogues(Graph& graph, PassContext& ctx) {
 }  // namespace
 
 void run_fusion(Graph& graph, PassContext& ctx) {
-  if (!ctx.weights) fail("fusion needs the weights");
   merge_projections(graph, ctx);
   fuse_epilogues(graph, ctx);
 }

@@ -2,8 +2,9 @@
 // folding, when the modulation vectors are constants. Rewrites, each only when every intermediate has no
 // other reader (a near miss is left alone):
 //   1. projections reading the same input   Linear(x, Wq, bq), Linear(x, Wk, bk), ...  -> one Linear over the
-//      concatenated weight `<Wq>:merged` (rows q | k | ...) and a Slice per original output (q/k/v of
-//      self-attention; cross-attention's q reads its own input and stays alone);
+//      concatenated weight `<Wq>:merged` (rows q | k | ..., a recipe in the context's derived weights) and a
+//      Slice per original output (q/k/v of self-attention; cross-attention's q reads its own input and stays
+//      alone);
 //   2. Linear(x, W, b) -> GeluTanh                              -> LinearGeluTanh
 //   3. Add(r, Mul(g, Linear(x, W, b))), g of shape [N]          -> LinearGatedResidual(x, W, b, r, g)
 //   4. Add(Mul(LayerNorm(x), s), t), LayerNorm without affine   -> LayerNormScaleShift(x, s, t)

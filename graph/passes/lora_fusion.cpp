@@ -70,7 +70,7 @@ std::optional<Match> match(const Graph& g, const Node& add, const std::vector<in
 
 void run_lora_fusion(Graph& graph, PassContext& ctx) {
   if (!ctx.weights) fail("LoRA fusion needs the weights");
-  TensorMap& weights = *ctx.weights;
+  DerivedWeights& derived = *ctx.derived;
   const std::vector<int> uses = use_counts(graph);
   std::vector<std::optional<Match>> matches(graph.nodes().size());
   std::vector<bool> absorbed(graph.values().size(), false);  // outputs of nodes folded into a fused Linear
@@ -93,19 +93,28 @@ void run_lora_fusion(Graph& graph, PassContext& ctx) {
     const Match& m = *matches[i];
     const Value& w = graph.value(m.base->inputs[1]);
     const std::string fused_w = w.name + ":lora_fused";
-    if (!weights.count(fused_w))
-      weights[fused_w] = fuse_lora_weight(weights.at(w.name), weights.at(graph.value(m.down->inputs[1]).name),
-                                          weights.at(graph.value(m.up->inputs[1]).name), m.scale);
+    if (!derived.contains(fused_w)) {
+      // Row o of W + s B A reads row o of W and B, and all of A.
+      const Value& down = graph.value(m.down->inputs[1]);
+      const std::string up = graph.value(m.up->inputs[1]).name;
+      derived.add(fused_w, {w.shape, {w.name, down.name, up},
+                            [base = w.name, down = down.name, rank = down.shape[0], up, scale = m.scale](const DerivedWeights::Resolver& get, int64_t begin, int64_t end) {
+                              return fuse_lora_weight(get(base, begin, end), get(down, 0, rank), get(up, begin, end), scale);
+                            }});
+    }
     std::vector<ValueId> inputs = {copier.map(m.base->inputs[0]), copier.target().add_weight(fused_w, w.shape)};
     if (m.base->inputs.size() == 3) {
       const Value& b = graph.value(m.base->inputs[2]);
       if (m.up->inputs.size() == 3) {
         const std::string fused_b = b.name + ":lora_fused";
-        if (!weights.count(fused_b)) {
-          std::vector<float> bias = weights.at(b.name).to_f32();
-          const std::vector<float> delta = weights.at(graph.value(m.up->inputs[2]).name).to_f32();
-          for (size_t j = 0; j < bias.size(); ++j) bias[j] = static_cast<float>(double(bias[j]) + m.scale * double(delta[j]));
-          weights[fused_b] = Tensor::from_f32(b.shape, bias);
+        if (!derived.contains(fused_b)) {
+          const std::string delta = graph.value(m.up->inputs[2]).name;
+          derived.add(fused_b, {b.shape, {b.name, delta}, [base = b.name, delta, scale = m.scale](const DerivedWeights::Resolver& get, int64_t begin, int64_t end) {
+                                  std::vector<float> bias = get(base, begin, end).to_f32();
+                                  const std::vector<float> d = get(delta, begin, end).to_f32();
+                                  for (size_t j = 0; j < bias.size(); ++j) bias[j] = static_cast<float>(double(bias[j]) + scale * double(d[j]));
+                                  return Tensor::from_f32({end - begin}, bias);
+                                }});
         }
         inputs.push_back(copier.target().add_weight(fused_b, b.shape));
       } else {

@@ -23,8 +23,9 @@ TEST(PlanAllocation, SteadyStateRunsAllocateNothing) {
 #endif
   testing::PassFixture f("small");
   const CompiledModel m = compile_model(f.model->config, f.model->student_graphs(), f.model->all_weights(), {false, {1, 4}}, f.ctx.evaluate);
+  const TensorMap resolved = m.resolve_weights();
   for (DType dtype : {DType::F32, DType::BF16}) {
-    WeightStorePacked weights(m.weights, dtype);
+    WeightStorePacked weights(resolved, dtype);
     ThreadPool pool(2);
     PlanOptions options{dtype, kernels::best_isa(), pool.threads(), {}};
     auto prologue = Plan::build(m.prologue, weights, options);

@@ -41,7 +41,8 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   testing::PassFixture f(c.preset, c.task);
   const ModelConfig& config = f.model->config;
   const CompiledModel m = compile_model(config, f.model->student_graphs(), f.model->all_weights(), {false, {1, 2, 4}}, f.ctx.evaluate);
-  WeightStorePacked weights(m.weights, c.dtype);
+  const TensorMap resolved = m.resolve_weights();
+  WeightStorePacked weights(resolved, c.dtype);
   ThreadPool pool(2);
   PlanOptions options{c.dtype, c.isa, pool.threads(), {}};
   Arena arena;
@@ -52,7 +53,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
                             {"state", Tensor::from_f32({config.proprio_dim}, normalize_state(f.inputs.state.to_f32(), f.model->stats.state_mean, f.model->stats.state_std))}};
   auto prologue = Plan::build(m.prologue, weights, options);
   const TensorMap context = run_plan(*prologue, pro_in, arena, pool);
-  const TensorMap context_ref = run_reference(m.prologue, m.weights, pro_in);
+  const TensorMap context_ref = run_reference(m.prologue, resolved, pro_in);
   for (const auto& [name, t] : context_ref) EXPECT_TRUE(all_close(context.at(name), t, atol, rtol)) << name;
   // The planner's target on the real plans: arena <= 1.05 x the largest simultaneously-live total. The tiny
   // preset's buffers are a few hundred bytes, where 64-byte alignment alone costs more than 5%: bounds only.
@@ -73,7 +74,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
     EXPECT_EQ(step->external_inputs().size(), context_ref.size());
     EXPECT_TRUE(planned_well(*step)) << m.intervals[i].label;
     const TensorMap got = run_plan(*step, step_in, arena, pool);
-    const TensorMap want = run_reference(m.steps[i], m.weights, step_in);
+    const TensorMap want = run_reference(m.steps[i], resolved, step_in);
     for (const char* out : {"velocity", "hidden"})
       EXPECT_TRUE(all_close(got.at(out), want.at(out), atol, rtol)) << m.intervals[i].label << " " << out;
   }
@@ -87,7 +88,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
   auto scheduler = Plan::build(m.scheduler, weights, options);
   EXPECT_TRUE(planned_well(*scheduler));
   const TensorMap got = run_plan(*scheduler, sched_in, arena, pool);
-  const TensorMap want = run_reference(m.scheduler, m.weights, sched_in);
+  const TensorMap want = run_reference(m.scheduler, resolved, sched_in);
   for (const char* out : {"risk", "benefit"}) EXPECT_TRUE(all_close(got.at(out), want.at(out), atol, rtol)) << out;
 }
 
@@ -95,7 +96,8 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
 TEST(PlanDeterminism, Fp32ResultsAreIdenticalForAnyThreadCount) {
   testing::PassFixture f("small");
   const CompiledModel m = compile_model(f.model->config, f.model->student_graphs(), f.model->all_weights(), {false, {1}}, f.ctx.evaluate);
-  WeightStorePacked weights(m.weights, DType::F32);
+  const TensorMap resolved = m.resolve_weights();
+  WeightStorePacked weights(resolved, DType::F32);
   TensorMap in = f.prologue;
   const TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
                             {"state", Tensor::zeros(DType::F32, {f.model->config.proprio_dim})}};

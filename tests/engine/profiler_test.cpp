@@ -392,9 +392,10 @@ TEST(Profiler, ProfiledRunsComputeTheSameBits) {
   const Export model = load_export(dir / "export");
   const Evaluator evaluate = [](const Graph& g, const TensorMap& w, const TensorMap& in) { return run_reference(g, w, in); };
   const CompiledModel m = compile_model(model.config, model.student_graphs(), model.all_weights(), {false, {1}}, evaluate);
+  const TensorMap weights = m.resolve_weights();
   Block b;
   for (const Graph* g : std::vector<const Graph*>{&m.prologue, &m.steps.front(), &m.scheduler, &b.graph}) {
-    Session s(*g, g == &b.graph ? b.weights : m.weights, 2);
+    Session s(*g, g == &b.graph ? b.weights : weights, 2);
     const std::vector<std::byte> plain = s.run(nullptr);
     Profiler p;
     const std::vector<std::byte> profiled = s.run(&p);

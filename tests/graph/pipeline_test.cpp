@@ -19,17 +19,18 @@ TEST_P(PipelineTest, CompiledStepMatchesTheReferenceAtEveryInterval) {
   // Budgets 1..10 with shift 5: the preview plus every K's K intervals (K = 2..10); none repeats.
   EXPECT_EQ(m.intervals.size(), 1u + 54u);
   EXPECT_EQ(m.report.at("lora.applied"), f.model->lora_expected);
+  const TensorMap weights = m.resolve_weights();
 
   TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
                       {"state", Tensor::from_f32({c.proprio_dim}, normalize_state(f.inputs.state.to_f32(), f.model->stats.state_mean, f.model->stats.state_std))}};
-  const TensorMap context = run_reference(m.prologue, m.weights, pro_in);
+  const TensorMap context = run_reference(m.prologue, weights, pro_in);
   const ReferenceRunner reference(*f.model);
   for (size_t i = 0; i < m.intervals.size(); ++i) {
     const Interval& iv = m.intervals[i];
     TensorMap in = context;
     in["x"] = f.inputs.noise;
     in["context_mask"] = f.prologue.at("context_mask");
-    const TensorMap got = run_reference(m.steps[i], m.weights, in);
+    const TensorMap got = run_reference(m.steps[i], weights, in);
     std::vector<float> hidden;
     const std::vector<float> expected = reference.velocity(f.prologue, f.inputs.noise.to_f32(), iv.t, iv.r, &hidden);
     EXPECT_TRUE(all_close(got.at("velocity").to_f32(), expected, testing::kAtol, testing::kRtol)) << iv.label;

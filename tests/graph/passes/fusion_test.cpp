@@ -25,9 +25,9 @@ TEST(Fusion, FusesEveryBlockOfAFoldedStepAndKeepsItsOutputs) {
   TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
                       {"state", Tensor::from_f32({f.model->config.proprio_dim},
                                                  normalize_state(f.inputs.state.to_f32(), f.model->stats.state_mean, f.model->stats.state_std))}};
-  for (auto& [name, t] : run_reference(graphs.prologue, f.weights, pro_in)) in[name] = t;
+  for (auto& [name, t] : run_reference(graphs.prologue, f.ctx.resolve_weights(graphs.prologue), pro_in)) in[name] = t;
   in.erase("t"), in.erase("r");
-  const TensorMap before = run_reference(step, f.weights, in);
+  const TensorMap before = run_reference(step, f.ctx.resolve_weights(step), in);
 
   run_fusion(step, f.ctx);
   const int64_t layers = f.model->config.action.num_layers;
@@ -38,7 +38,7 @@ TEST(Fusion, FusesEveryBlockOfAFoldedStepAndKeepsItsOutputs) {
   EXPECT_EQ(f.ctx.report["fusion.rms_norm_rope"], 2 * layers);       // q and k
   EXPECT_EQ(count_ops(step, Op::GeluTanh), 0);
   EXPECT_EQ(count_ops(step, Op::Rope), 0);
-  const TensorMap after = run_reference(step, f.weights, in);
+  const TensorMap after = run_reference(step, f.ctx.resolve_weights(step), in);
   for (const char* out : {"velocity", "hidden"})
     EXPECT_TRUE(all_close(after.at(out), before.at(out), testing::kAtol, testing::kRtol)) << out;
 }

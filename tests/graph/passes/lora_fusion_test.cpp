@@ -21,7 +21,7 @@ TEST(LoraFusion, FusesEverySidePathOfTheStepAndKeepsItsOutputs) {
   // What remains: the interval gate's two scalings and each block's two (1 + scale).
   EXPECT_EQ(count_ops(step, Op::Affine), 2 + 2 * 2);
   for (ValueId id : step.weights()) EXPECT_EQ(step.value(id).name.find(".lora_"), std::string::npos) << step.value(id).name;
-  const TensorMap after = run_reference(step, f.weights, f.step_inputs(step, 0.75, 0.25));
+  const TensorMap after = run_reference(step, f.ctx.resolve_weights(step), f.step_inputs(step, 0.75, 0.25));
   for (const char* out : {"velocity", "hidden"})
     EXPECT_TRUE(all_close(after.at(out), before.at(out), testing::kAtol, testing::kRtol)) << out;
 }
@@ -70,8 +70,8 @@ TEST(LoraFusion, FoldsABiasDelta) {
   run_lora_fusion(g, ctx);
   EXPECT_EQ(ctx.report["lora.applied"], 1);
   EXPECT_EQ(count_ops(g, Op::Linear), 1);
-  EXPECT_EQ(weights.at("p.bias:lora_fused").to_f32(), (std::vector<float>{2.5f, 3}));
-  EXPECT_TRUE(all_close(run_reference(g, weights, in).at("y"), before.at("y"), 1e-6, 1e-6));
+  EXPECT_EQ(ctx.weight("p.bias:lora_fused").to_f32(), (std::vector<float>{2.5f, 3}));
+  EXPECT_TRUE(all_close(run_reference(g, ctx.resolve_weights(g), in).at("y"), before.at("y"), 1e-6, 1e-6));
 }
 
 }  // namespace
