@@ -95,6 +95,7 @@ ModelConfig shrink(ModelConfig c) {
   c.video.patch_size = {1, 2, 2};
   c.action.action_dim = 2, c.action.horizon = 2;
   c.text_len = 2, c.proprio_dim = 2, c.latent_h = 2, c.latent_w = 2;
+  c.canvas.reset();  // the tiny preset's canvas is 16 x its latent: it would no longer match
   c.budgets = {1, 2};
   c.scheduler.width = 4, c.scheduler.layers = 1, c.scheduler.heads = 1, c.scheduler.ffn = 4;
   return c;

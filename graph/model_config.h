@@ -5,6 +5,7 @@
 #include <array>
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -46,6 +47,33 @@ struct Thresholds {
   double hard = 0;
 };
 
+// One camera of the observation canvas (observation.canvas.cameras[i]): its frame, optionally rotated by 180
+// degrees, is fitted to a height x width tile whose top-left corner is at (top, left) of the canvas.
+enum class CanvasFit {
+  kStretch,  // "stretch": resized to the tile, aspect ratio not kept (RoboTwin's deployment)
+  kCover,    // "cover": scaled to cover the tile, aspect ratio kept, then center-cropped (LIBERO's)
+};
+
+inline const char* canvas_fit_name(CanvasFit fit) { return fit == CanvasFit::kCover ? "cover" : "stretch"; }
+
+struct CanvasCamera {
+  std::string name;
+  CanvasFit fit = CanvasFit::kStretch;
+  int64_t height = 0, width = 0;  // size
+  int64_t top = 0, left = 0;      // at
+  bool rotate180 = false;
+  bool operator==(const CanvasCamera&) const = default;
+};
+
+// observation.canvas: the one RGB image the camera frames are pasted into, the VAE encoder's input
+// (runtime/canvas.h builds it; docs/export-format.md gives the rules). Tiles cover it exactly.
+struct CanvasConfig {
+  int64_t height = 0, width = 0;
+  std::string resample = "pil-bilinear";  // the only one: Pillow's Image.BILINEAR (runtime/pil_resize.h)
+  std::vector<CanvasCamera> cameras;      // in the order images are given
+  bool operator==(const CanvasConfig&) const = default;
+};
+
 struct ModelConfig {
   std::string family;
   VideoConfig video;
@@ -54,6 +82,7 @@ struct ModelConfig {
   int64_t proprio_dim = 0;    // context.proprio_dim
   int64_t latent_h = 0;       // observation.latent_h
   int64_t latent_w = 0;       // observation.latent_w
+  std::optional<CanvasConfig> canvas;  // observation.canvas; absent: images cannot be fed, only obs_latent
   double shift = 1.0;         // schedule.shift
   std::vector<int> budgets;   // candidate budgets K, ascending
   // The two AnyStep parts are optional: a plain teacher (the released FastWAM checkpoints) has neither.

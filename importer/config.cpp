@@ -1,11 +1,13 @@
 #include "importer/config.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
+#include <tuple>
 
 #include "base/error.h"
 #include "importer/strict_json.h"
@@ -25,6 +27,9 @@ constexpr int64_t kMaxWidth = int64_t(1) << 16;          // every width, dimensi
 constexpr int64_t kMaxLayers = 128;                      // layers of an expert or of the scheduler
 constexpr int64_t kMaxTokens = int64_t(1) << 16;         // text_len, horizon, latent_h, latent_w, video tokens
 constexpr int64_t kMaxRopeElements = int64_t(1) << 22;   // tokens x head_dim of one RoPE table
+constexpr int64_t kMaxCanvasSide = 8192;                 // observation.canvas pixels per side (upstream: 448)
+constexpr size_t kMaxCameras = 16;                       // observation.canvas.cameras (upstream: 3)
+constexpr size_t kMaxCameraName = 64;
 
 // Reads typed fields of one JSON object, naming `path.field` in every error.
 class Fields {
@@ -110,6 +115,105 @@ void read_expert(const Fields& f, ExpertConfig& e) {
   e.eps = f.number("eps", 0.0, 1.0, true);
 }
 
+// [a, b] of integers in [low, kMaxCanvasSide]: a tile's size (low 1) or its position (low 0).
+std::array<int64_t, 2> canvas_pair(const Fields& f, const std::string& key, int64_t low) {
+  const json& v = f.get(key);
+  const char* what = low > 0 ? "2 positive integers" : "2 non-negative integers";
+  if (!v.is_array() || v.size() != 2) fail(f.where(key), "expected ", what, ", got ", Fields::shown(v));
+  std::array<int64_t, 2> out{};
+  for (size_t i = 0; i < 2; ++i) {
+    if (!v[i].is_number_integer() || v[i].get<int64_t>() < low || v[i].get<int64_t>() > kMaxCanvasSide)
+      fail(f.where(key), "expected ", what, " of at most ", kMaxCanvasSide, ", got ", Fields::shown(v));
+    out[i] = v[i].get<int64_t>();
+  }
+  return out;
+}
+
+bool overlaps(const CanvasCamera& a, const CanvasCamera& b) {
+  return a.top < b.top + b.height && b.top < a.top + a.height && a.left < b.left + b.width && b.left < a.left + a.width;
+}
+
+bool covers(const CanvasCamera& k, int64_t row, int64_t col) {
+  return row >= k.top && row < k.top + k.height && col >= k.left && col < k.left + k.width;
+}
+
+// observation.canvas (docs/export-format.md): a canvas of the latent's size in pixels, its tiles inside it,
+// covering it exactly without overlapping, under unique camera names.
+CanvasConfig read_canvas(const Fields& obs, const ModelConfig& c) {
+  const Fields f = obs.object("canvas");
+  f.only({"height", "width", "resample", "cameras"});
+  CanvasConfig canvas;
+  canvas.height = f.positive_int("height", kMaxCanvasSide);
+  canvas.width = f.positive_int("width", kMaxCanvasSide);
+  // The Wan2.2 VAE downsamples by 16 per side, and the DiT patchifies that latent: the canvas is a whole number
+  // of patches of 16 x 16 pixels, the latent's size in pixels.
+  for (const auto& [key, pixels, patch, latent] : {std::tuple{"height", canvas.height, c.video.patch_size[1], c.latent_h},
+                                                   std::tuple{"width", canvas.width, c.video.patch_size[2], c.latent_w}}) {
+    if (pixels % (16 * patch))
+      fail(f.where(key), "expected a multiple of ", 16 * patch, " (16 for the VAE x the patch's ", patch, "), got ", pixels);
+    if (pixels != 16 * latent)
+      fail(f.where(key), pixels, " pixels encode to ", pixels / 16, " latent rows or columns, but observation.latent_",
+           key[0] == 'h' ? "h" : "w", " is ", latent, " (expected ", 16 * latent, ")");
+  }
+  canvas.resample = f.string("resample");
+  if (canvas.resample != "pil-bilinear")
+    fail(f.where("resample"), "expected \"pil-bilinear\" (Pillow's Image.BILINEAR, the only resampling built), got ",
+         Fields::shown(f.get("resample")));
+
+  const json& cameras = f.get("cameras");
+  if (!cameras.is_array() || cameras.empty() || cameras.size() > kMaxCameras)
+    fail(f.where("cameras"), "expected an array of 1 to ", kMaxCameras, " cameras, got ", Fields::shown(cameras));
+  for (size_t i = 0; i < cameras.size(); ++i) {
+    const Fields cam(cameras[i], f.field("cameras") + "[" + std::to_string(i) + "]");
+    cam.only({"name", "fit", "size", "at", "rotate180"});
+    CanvasCamera k;
+    k.name = cam.string("name");
+    const bool plain = std::all_of(k.name.begin(), k.name.end(), [](char ch) {
+      return (ch >= 'a' && ch <= 'z') || (ch >= 'A' && ch <= 'Z') || (ch >= '0' && ch <= '9') || ch == '_' || ch == '-';
+    });
+    if (k.name.empty() || k.name.size() > kMaxCameraName || !plain)
+      fail(cam.where("name"), "expected 1 to ", kMaxCameraName, " letters, digits, '_' or '-', got ", Fields::shown(cam.get("name")));
+    for (const CanvasCamera& other : canvas.cameras)
+      if (other.name == k.name) fail(cam.where("name"), "\"", k.name, "\" is already the name of an earlier camera");
+    const std::string fit = cam.string("fit");
+    if (fit == "stretch") k.fit = CanvasFit::kStretch;
+    else if (fit == "cover") k.fit = CanvasFit::kCover;
+    else fail(cam.where("fit"), "expected \"stretch\" or \"cover\", got ", Fields::shown(cam.get("fit")));
+    const auto size = canvas_pair(cam, "size", 1);
+    const auto at = canvas_pair(cam, "at", 0);
+    k.height = size[0], k.width = size[1], k.top = at[0], k.left = at[1];
+    const json& rotate = cam.get("rotate180");
+    if (!rotate.is_boolean()) fail(cam.where("rotate180"), "expected true or false, got ", Fields::shown(rotate));
+    k.rotate180 = rotate.get<bool>();
+    if (k.top + k.height > canvas.height || k.left + k.width > canvas.width)
+      fail(cam.where("at"), "the ", k.height, " x ", k.width, " tile at [", k.top, ", ", k.left, "] reaches past the ",
+           canvas.height, " x ", canvas.width, " canvas");
+    for (const CanvasCamera& other : canvas.cameras)
+      if (overlaps(k, other))
+        fail(cam.where("at"), "the ", k.height, " x ", k.width, " tile at [", k.top, ", ", k.left, "] overlaps camera \"",
+             other.name, "\"'s ", other.height, " x ", other.width, " tile at [", other.top, ", ", other.left, "]");
+    canvas.cameras.push_back(k);
+  }
+  // Inside and disjoint, the tiles cover the canvas exactly when their areas add up to it. Otherwise name the
+  // first uncovered pixel in row-major order: its row is 0 or a tile's bottom edge (the pixel above it is
+  // covered), its column 0 or a tile's right edge (likewise the pixel to its left), so only those are tried.
+  int64_t area = 0;
+  for (const CanvasCamera& k : canvas.cameras) area += k.height * k.width;
+  if (area != canvas.height * canvas.width) {
+    std::set<int64_t> rows{0}, cols{0};
+    for (const CanvasCamera& k : canvas.cameras) rows.insert(k.top + k.height), cols.insert(k.left + k.width);
+    for (int64_t row : rows)
+      for (int64_t col : cols) {
+        if (row >= canvas.height || col >= canvas.width) continue;
+        if (std::none_of(canvas.cameras.begin(), canvas.cameras.end(), [&](const CanvasCamera& k) { return covers(k, row, col); }))
+          fail(f.where("cameras"), "the tiles cover ", area, " of the ", canvas.height, " x ", canvas.width,
+               " canvas's pixels, not [", row, ", ", col, "] (they must cover it exactly)");
+      }
+    fail(f.where("cameras"), "the tiles cover ", area, " of the ", canvas.height, " x ", canvas.width, " canvas's pixels");
+  }
+  return canvas;
+}
+
 ModelConfig parse(const json& root) {
   const Fields top(root, "");
   // `synth` is what `wam synth` records about how it made the export, `source` what a converter records about
@@ -164,7 +268,7 @@ ModelConfig parse(const json& root) {
   c.text_len = context.positive_int("text_len", kMaxTokens);
   c.proprio_dim = context.positive_int("proprio_dim");
   const Fields obs = top.object("observation");
-  obs.only({"latent_h", "latent_w"});
+  obs.only({"latent_h", "latent_w", "canvas"});
   c.latent_h = obs.positive_int("latent_h", kMaxTokens);
   c.latent_w = obs.positive_int("latent_w", kMaxTokens);
   if (c.latent_h % c.video.patch_size[1]) fail("observation.latent_h: ", c.latent_h, " is not divisible by the patch height ", c.video.patch_size[1]);
@@ -172,6 +276,7 @@ ModelConfig parse(const json& root) {
   if (c.video_tokens() > kMaxTokens || c.video_tokens() * c.video.head_dim > kMaxRopeElements)
     fail("observation: ", c.video_tokens(), " video tokens of head_dim ", c.video.head_dim, " exceed ", kMaxTokens,
          " tokens or ", kMaxRopeElements, " RoPE table elements");
+  if (obs.has("canvas")) c.canvas = read_canvas(obs, c);
   top.object("schedule").only({"shift"});
   c.shift = top.object("schedule").number("shift", 0.0, 1000.0, true);
 
@@ -269,13 +374,22 @@ std::string config_to_json(const ModelConfig& c) {
   json action = expert(c.action);
   action["action_dim"] = c.action.action_dim;
   action["horizon"] = c.action.horizon;
+  json observation = {{"latent_h", c.latent_h}, {"latent_w", c.latent_w}};
+  if (c.canvas) {
+    json cameras = json::array();
+    for (const CanvasCamera& k : c.canvas->cameras)
+      cameras.push_back({{"name", k.name}, {"fit", canvas_fit_name(k.fit)}, {"size", json::array({k.height, k.width})},
+                         {"at", json::array({k.top, k.left})}, {"rotate180", k.rotate180}});
+    observation["canvas"] = {{"height", c.canvas->height}, {"width", c.canvas->width}, {"resample", c.canvas->resample},
+                             {"cameras", cameras}};
+  }
   json root = {{"format", "anystep-wam-export"},
                {"format_version", kFormatVersion},
                {"family", c.family},
                {"video", video},
                {"action", action},
                {"context", {{"text_len", c.text_len}, {"proprio_dim", c.proprio_dim}}},
-               {"observation", {{"latent_h", c.latent_h}, {"latent_w", c.latent_w}}},
+               {"observation", observation},
                {"schedule", {{"shift", c.shift}}},
                {"budgets", c.budgets}};
   if (c.has_interval) root["interval"] = {{"gate", c.interval_gate}};

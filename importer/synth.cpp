@@ -123,6 +123,25 @@ std::string synth_lora_targets() {
   return R"(mixtures\.action\.(blocks\.\d+\.((self_attn|cross_attn)\.(q|k|v|o)|ffn\.(0|2))|time_embedding\.(0|2)|time_projection\.1))";
 }
 
+CanvasConfig task_canvas(const std::string& task, int64_t latent_h, int64_t latent_w) {
+  check_task(task);
+  CanvasConfig canvas;
+  canvas.height = 16 * latent_h, canvas.width = 16 * latent_w;
+  const int64_t half = canvas.width / 2;
+  if (task == "libero") {
+    // eval_libero_single.py: each frame rotated (get_libero_image), _center_crop_resize'd, [agentview | wrist].
+    canvas.cameras = {{"agentview", CanvasFit::kCover, canvas.height, half, 0, 0, true},
+                      {"wrist", CanvasFit::kCover, canvas.height, canvas.width - half, 0, half, true}};
+  } else {
+    // deploy_policy.py _build_robotwin_image_tensor: [head ; left | right], each resized to its tile.
+    const int64_t head = 16 * ((canvas.height + 12) / 24);  // 2/3 of the height, to 16 pixels: 256 of 384
+    canvas.cameras = {{"head", CanvasFit::kStretch, head, canvas.width, 0, 0, false},
+                      {"left", CanvasFit::kStretch, canvas.height - head, half, head, 0, false},
+                      {"right", CanvasFit::kStretch, canvas.height - head, canvas.width - half, head, half, false}};
+  }
+  return canvas;
+}
+
 ModelConfig preset_config(const std::string& preset, const std::string& task) {
   check_task(task);
   ModelConfig c;
@@ -167,6 +186,7 @@ ModelConfig preset_config(const std::string& preset, const std::string& task) {
     c.proprio_dim = 8;
     c.latent_h = 14, c.latent_w = 28;
   }
+  c.canvas = task_canvas(task, c.latent_h, c.latent_w);
   return c;
 }
 

@@ -32,6 +32,12 @@ std::vector<std::string> synth_tasks();  // robotwin (the default), libero
 // The preset in a task's layout: robotwin 14-D actions and state at the preset's latent size; libero 7-D
 // actions, 8-D state and a 14 x 28 latent (98 video tokens). Throws for an unknown preset or task.
 ModelConfig preset_config(const std::string& preset, const std::string& task = "robotwin");
+// The task's camera canvas (observation.canvas) for a latent of latent_h x latent_w, the canvas being 16 times
+// that in pixels. At the release's latents it is upstream's deployment canvas (RoboTwin 24 x 20: head 256 x 320
+// over two 128 x 160 wrists, stretched; LIBERO 14 x 28: agentview and wrist, 224 x 224 each, rotated 180
+// degrees and cover-cropped); at RoboTwin's smaller preset latents the same arrangement, the head taking
+// 2/3 of the height rounded to 16 pixels (docs/synth.md).
+CanvasConfig task_canvas(const std::string& task, int64_t latent_h, int64_t latent_w);
 // The gate's arms in a task's action layout: robotwin_gate_arms(), or libero's one arm [[0..5]] (gripper 6).
 std::vector<std::vector<int>> task_gate_arms(const std::string& task);
 // The adapted projections: adapter_config.json's target_modules, a PEFT regex over module paths.

@@ -71,6 +71,18 @@ add_test(NAME release_end_to_end
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/release_end_to_end_test.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR})
 set_tests_properties(release_end_to_end PROPERTIES TIMEOUT 600)
 
+# The camera canvas (runtime/canvas.h, pil_resize.h, image_file.h): worked cases, layouts and errors here; byte
+# for byte against Debian's Pillow and upstream's deployment code in tests/reference/canvas_test.py, through
+# `wam canvas` and pil_resize_probe (decode + resize of image files).
+wam_test(canvas_test
+  SOURCES runtime/pil_resize_test.cpp runtime/canvas_test.cpp runtime/image_file_test.cpp
+  LIBS wam_runtime wam_opencv_core wam_opencv_imgcodecs)
+add_executable(pil_resize_probe runtime/pil_resize_probe.cpp)
+target_link_libraries(pil_resize_probe PRIVATE wam_runtime)
+add_test(NAME canvas_pil_exact
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/canvas_test.py --wam $<TARGET_FILE:wam> --probe $<TARGET_FILE:pil_resize_probe>)
+set_tests_properties(canvas_pil_exact PROPERTIES TIMEOUT 600)
+
 wam_test(plan_test
   SOURCES engine/plan_test.cpp
   LIBS wam_runtime)

@@ -4,6 +4,7 @@
 
 #include "base/error.h"
 #include "graph/dump.h"
+#include "importer/config.h"
 #include "importer/export.h"
 #include "importer/safetensors.h"
 #include "runtime/engine_runner.h"
@@ -45,7 +46,8 @@ json model_json(const ModelConfig& c, size_t lora_applied, const std::vector<int
           {"interval_branch", c.has_interval},
           {"scheduler", c.has_scheduler},
           {"default_policy", default_policy(c, budgets).name()},
-          {"source", c.source.empty() ? json(nullptr) : json::parse(c.source)}};
+          {"source", c.source.empty() ? json(nullptr) : json::parse(c.source)},
+          {"canvas", c.canvas ? json::parse(config_to_json(c))["observation"]["canvas"] : json(nullptr)}};
 }
 
 json inspect_export(const fs::path& dir) {
@@ -142,6 +144,14 @@ void print_model(const json& j) {
     std::cout << "  source:";
     for (const auto& [key, value] : m["source"].items())
       std::cout << " " << key << " " << (value.is_string() ? value.get<std::string>() : value.dump()) << ";";
+    std::cout << "\n";
+  }
+  // The camera canvas (wam canvas shows it for given images): size, then each camera's tile in image order.
+  if (const json& c = m["canvas"]; c.is_object()) {
+    std::cout << "  canvas: " << c["height"] << " x " << c["width"] << " (" << c["resample"].get<std::string>() << "), images in order:";
+    for (const json& k : c["cameras"])
+      std::cout << " " << k["name"].get<std::string>() << " " << k["size"][0] << "x" << k["size"][1] << " at " << k["at"].dump()
+                << " " << k["fit"].get<std::string>() << (k["rotate180"].get<bool>() ? " rotated 180" : "") << ";";
     std::cout << "\n";
   }
 }

@@ -46,6 +46,7 @@ void expect_same(const ModelConfig& a, const ModelConfig& b) {
   EXPECT_EQ(a.proprio_dim, b.proprio_dim);
   EXPECT_EQ(a.latent_h, b.latent_h);
   EXPECT_EQ(a.latent_w, b.latent_w);
+  EXPECT_EQ(a.canvas, b.canvas);
   EXPECT_EQ(a.shift, b.shift);
   EXPECT_EQ(a.budgets, b.budgets);
   EXPECT_EQ(a.interval_gate, b.interval_gate);
@@ -431,6 +432,133 @@ TEST_F(ConfigTest, RejectsJsonThatIsNotAnObject) {
   EXPECT_EQ(error_of_text("[]"), "config.json: expected an object, got []");
   EXPECT_EQ(error_of_text("42"), "config.json: expected an object, got 42");
   EXPECT_EQ(error_of_text("null"), "config.json: expected an object, got null");
+}
+
+// --- observation.canvas ----------------------------------------------------------------------------------
+
+// The tiny preset's canvas (robotwin layout at its 4 x 6 latent): 64 x 96, head 48 x 96 over wrists 16 x 48.
+TEST_F(ConfigTest, CanvasParsesIntoItsMembers) {
+  const json& canvas = base_["observation"]["canvas"];
+  EXPECT_EQ(canvas, json::parse(R"({"height": 64, "width": 96, "resample": "pil-bilinear", "cameras": [
+      {"name": "head", "fit": "stretch", "size": [48, 96], "at": [0, 0], "rotate180": false},
+      {"name": "left", "fit": "stretch", "size": [16, 48], "at": [48, 0], "rotate180": false},
+      {"name": "right", "fit": "stretch", "size": [16, 48], "at": [48, 48], "rotate180": false}]})"));
+  json j = base_;
+  j["observation"]["canvas"]["cameras"][2] = {{"name", "wrist_2"}, {"fit", "cover"}, {"size", {16, 48}}, {"at", {48, 48}},
+                                              {"rotate180", true}};
+  const ModelConfig c = parse(j);
+  ASSERT_TRUE(c.canvas);
+  EXPECT_EQ(c.canvas->height, 64);
+  EXPECT_EQ(c.canvas->width, 96);
+  EXPECT_EQ(c.canvas->resample, "pil-bilinear");
+  ASSERT_EQ(c.canvas->cameras.size(), 3u);
+  EXPECT_EQ(c.canvas->cameras[0], (CanvasCamera{"head", CanvasFit::kStretch, 48, 96, 0, 0, false}));
+  EXPECT_EQ(c.canvas->cameras[1], (CanvasCamera{"left", CanvasFit::kStretch, 16, 48, 48, 0, false}));
+  EXPECT_EQ(c.canvas->cameras[2], (CanvasCamera{"wrist_2", CanvasFit::kCover, 16, 48, 48, 48, true}));
+  EXPECT_EQ(json::parse(config_to_json(c)), j);
+}
+
+TEST_F(ConfigTest, CanvasIsOptional) {
+  base_["observation"].erase("canvas");
+  const ModelConfig c = parse(base_);
+  EXPECT_FALSE(c.canvas);
+  EXPECT_FALSE(json::parse(config_to_json(c))["observation"].contains("canvas"));
+}
+
+// Upstream's deployment canvases (../shared/specs/pixels.md section 2) at the release's latents.
+TEST_F(ConfigTest, TaskPresetsCarryTheDeploymentCanvases) {
+  const ModelConfig robotwin = preset_config("base", "robotwin");
+  ASSERT_TRUE(robotwin.canvas);
+  EXPECT_EQ(*robotwin.canvas, (CanvasConfig{384, 320, "pil-bilinear",
+                                            {{"head", CanvasFit::kStretch, 256, 320, 0, 0, false},
+                                             {"left", CanvasFit::kStretch, 128, 160, 256, 0, false},
+                                             {"right", CanvasFit::kStretch, 128, 160, 256, 160, false}}}));
+  for (const std::string& preset : synth_presets()) {
+    SCOPED_TRACE(preset);
+    const ModelConfig libero = preset_config(preset, "libero");
+    ASSERT_TRUE(libero.canvas);
+    EXPECT_EQ(*libero.canvas, (CanvasConfig{224, 448, "pil-bilinear",
+                                            {{"agentview", CanvasFit::kCover, 224, 224, 0, 0, true},
+                                             {"wrist", CanvasFit::kCover, 224, 224, 0, 224, true}}}));
+    expect_same(parse_config(config_to_json(preset_config(preset, "robotwin"))), preset_config(preset, "robotwin"));
+  }
+  EXPECT_EQ(preset_config("small", "robotwin").canvas->cameras[0].height, 80);  // 2/3 of 128, to 16 pixels
+}
+
+#define EXPECT_CANVAS_REJECTED(mutation, message) \
+  EXPECT_REJECTED(json& c = j["observation"]["canvas"]; mutation, message)
+
+TEST_F(ConfigTest, RejectsBadCanvasFields) {
+  EXPECT_CANVAS_REJECTED(c["size"] = 5, "observation.canvas.size: unknown field (expected one of: height, width, resample, cameras)");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["sizes"] = json::array({16, 48}),
+                         "observation.canvas.cameras[1].sizes: unknown field (expected one of: name, fit, size, at, rotate180)");
+  EXPECT_CANVAS_REJECTED(c.erase("cameras"), "observation.canvas.cameras: missing");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0].erase("rotate180"), "observation.canvas.cameras[0].rotate180: missing");
+  EXPECT_CANVAS_REJECTED(c = json::array(), "observation.canvas: expected an object, got []");
+  EXPECT_CANVAS_REJECTED(c["height"] = 0, "observation.canvas.height: expected a positive integer, got 0");
+  EXPECT_CANVAS_REJECTED(c["width"] = 16384, "observation.canvas.width: expected at most 8192, got 16384");
+  EXPECT_CANVAS_REJECTED(c["resample"] = "cv-linear",
+                         R"(observation.canvas.resample: expected "pil-bilinear" (Pillow's Image.BILINEAR, the only resampling built), got "cv-linear")");
+  EXPECT_CANVAS_REJECTED(c["cameras"] = json::array(), "observation.canvas.cameras: expected an array of 1 to 16 cameras, got []");
+  EXPECT_CANVAS_REJECTED(c["cameras"] = json::object(), "observation.canvas.cameras: expected an array of 1 to 16 cameras, got {}");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["fit"] = "contain",
+                         R"(observation.canvas.cameras[0].fit: expected "stretch" or "cover", got "contain")");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["fit"] = "cover-crop", R"(expected "stretch" or "cover", got "cover-crop")");
+  EXPECT_CANVAS_REJECTED(c["cameras"][2]["rotate180"] = 180,
+                         "observation.canvas.cameras[2].rotate180: expected true or false, got 180");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["size"] = json::array({0, 48}),
+                         "observation.canvas.cameras[1].size: expected 2 positive integers of at most 8192, got [0,48]");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["size"] = json::array({16}),
+                         "observation.canvas.cameras[1].size: expected 2 positive integers, got [16]");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["at"] = json::array({48, -1}),
+                         "observation.canvas.cameras[1].at: expected 2 non-negative integers of at most 8192, got [48,-1]");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["at"] = json::array({48, 0.5}),
+                         "observation.canvas.cameras[1].at: expected 2 non-negative integers of at most 8192, got [48,0.5]");
+}
+
+TEST_F(ConfigTest, RejectsBadCameraNames) {
+  EXPECT_CANVAS_REJECTED(c["cameras"][2]["name"] = "left",
+                         R"(observation.canvas.cameras[2].name: "left" is already the name of an earlier camera)");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["name"] = "",
+                         R"(observation.canvas.cameras[0].name: expected 1 to 64 letters, digits, '_' or '-', got "")");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["name"] = "head cam", R"(cameras[0].name: expected 1 to 64 letters, digits)");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["name"] = std::string(65, 'a'), "cameras[0].name: expected 1 to 64 letters");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["name"] = 3, "observation.canvas.cameras[0].name: expected a string, got 3");
+}
+
+// The canvas is the latent in pixels (16 per latent position, a whole number of 2 x 2 patches).
+TEST_F(ConfigTest, RejectsACanvasThatIsNotTheLatent) {
+  EXPECT_CANVAS_REJECTED(c["height"] = 48, "observation.canvas.height: expected a multiple of 32 (16 for the VAE x the patch's 2), got 48");
+  EXPECT_CANVAS_REJECTED(c["width"] = 100, "observation.canvas.width: expected a multiple of 32 (16 for the VAE x the patch's 2), got 100");
+  EXPECT_CANVAS_REJECTED(c["height"] = 96,
+                         "observation.canvas.height: 96 pixels encode to 6 latent rows or columns, but observation.latent_h is 4 "
+                         "(expected 64)");
+  EXPECT_CANVAS_REJECTED(c["width"] = 64, "observation.canvas.width: 64 pixels encode to 4 latent rows or columns, but "
+                                          "observation.latent_w is 6 (expected 96)");
+}
+
+TEST_F(ConfigTest, RejectsTilesThatDoNotCoverTheCanvasExactly) {
+  EXPECT_CANVAS_REJECTED(c["cameras"][2]["at"] = json::array({48, 49}),
+                         R"(observation.canvas.cameras[2].at: the 16 x 48 tile at [48, 49] reaches past the 64 x 96 canvas)");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["at"] = json::array({49, 0}),
+                         "observation.canvas.cameras[1].at: the 16 x 48 tile at [49, 0] reaches past the 64 x 96 canvas");
+  EXPECT_CANVAS_REJECTED(c["cameras"][2]["at"] = json::array({48, 40}),
+                         "observation.canvas.cameras[2].at: the 16 x 48 tile at [48, 40] overlaps camera \"left\"'s 16 x 48 "
+                         "tile at [48, 0]");
+  EXPECT_CANVAS_REJECTED(c["cameras"][1]["at"] = json::array({40, 0}), R"(overlaps camera "head"'s 48 x 96 tile at [0, 0])");
+  // Gaps: the first uncovered pixel in row-major order is named.
+  EXPECT_CANVAS_REJECTED(c["cameras"].erase(2),
+                         "observation.canvas.cameras: the tiles cover 5376 of the 64 x 96 canvas's pixels, not [48, 48] "
+                         "(they must cover it exactly)");
+  EXPECT_CANVAS_REJECTED((c["cameras"][1]["size"] = json::array({16, 40}), c["cameras"][1]["at"] = json::array({48, 8})),
+                         "the tiles cover 6016 of the 64 x 96 canvas's pixels, not [48, 0]");
+  EXPECT_CANVAS_REJECTED((c["cameras"][0]["size"] = json::array({40, 96}), c["cameras"][0]["at"] = json::array({8, 0})),
+                         "not [0, 0] (they must cover it exactly)");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["size"] = json::array({47, 96}), "not [47, 0]");
+  EXPECT_CANVAS_REJECTED(c["cameras"][0]["size"] = json::array({48, 95}), "not [0, 95]");
+  json many = json::array();
+  for (int i = 0; i < 17; ++i) many.push_back(base_["observation"]["canvas"]["cameras"][0]);
+  EXPECT_CANVAS_REJECTED(c["cameras"] = many, "observation.canvas.cameras: expected an array of 1 to 16 cameras");
 }
 
 }  // namespace

@@ -669,7 +669,7 @@ TEST(SynthPresets, EveryPresetHasBothTaskLayouts) {
     // Apart from the layout, the same config (config_to_json of both, with the layout's fields set equal).
     ModelConfig same = libero;
     same.action.action_dim = robotwin.action.action_dim, same.proprio_dim = robotwin.proprio_dim;
-    same.latent_h = robotwin.latent_h, same.latent_w = robotwin.latent_w;
+    same.latent_h = robotwin.latent_h, same.latent_w = robotwin.latent_w, same.canvas = robotwin.canvas;
     EXPECT_EQ(config_to_json(same), config_to_json(robotwin));
   }
   EXPECT_EQ(preset_config("base", "robotwin").video_tokens(), 120);  // FastWAM's RoboTwin 24 x 20

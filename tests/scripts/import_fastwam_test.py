@@ -343,6 +343,8 @@ class ConversionTest(Base):
                         stdout, err = self.convert_ok(fx.args(out, *extra, *inspect_args()), real)
                         for stage in ("stats:", "loading", "validated 139 tensors", "writing", "done:"):
                             self.assertIn(stage, err)
+                        # The fixture's small video_size is not the task's deployment canvas (test_canvas).
+                        self.assertIn("observation.canvas: none (the ", err)
                         self.check_export(fx, out, dtype, sharded, stdout)
                         self.assertEqual(leftovers(os.path.dirname(out)), [])
 
@@ -760,6 +762,27 @@ class TaskPresetTest(unittest.TestCase):
             config = architecture.config_sections(arch)
             self.assertNotIn("interval", config)
             self.assertEqual(config["observation"], {"latent_h": h, "latent_w": w})
+
+    def test_canvas(self):
+        """observation.canvas per task, every number from ../shared/specs/pixels.md section 2 (upstream's
+        deploy_policy.py and eval_libero_single.py); none for a latent that is not the release's."""
+        from fastwam_import import canvas
+
+        def cam(name, fit, size, at, rotate):
+            return {"name": name, "fit": fit, "size": size, "at": at, "rotate180": rotate}
+        want = {
+            "robotwin": {"height": 384, "width": 320, "resample": "pil-bilinear", "cameras": [
+                cam("head", "stretch", [256, 320], [0, 0], False), cam("left", "stretch", [128, 160], [256, 0], False),
+                cam("right", "stretch", [128, 160], [256, 160], False)]},
+            "libero": {"height": 224, "width": 448, "resample": "pil-bilinear", "cameras": [
+                cam("agentview", "cover", [224, 224], [0, 0], True), cam("wrist", "cover", [224, 224], [0, 224], True)]},
+        }
+        for task, (h, w) in {"robotwin": (24, 20), "libero": (14, 28)}.items():
+            self.assertEqual(canvas.canvas_section(task, h, w), (want[task], None), task)
+            section, why_not = canvas.canvas_section(task, h // 2, w // 2)
+            self.assertIsNone(section)
+            self.assertIn("feed obs_latent", why_not)
+        self.assertIsNone(canvas.canvas_section(None, 24, 20)[0])
 
 
 class TextTest(Base):
