@@ -2,7 +2,8 @@
 // runs under `guarded`, which turns it into a status and the thread's last error message.
 //
 // wam::Error has no kind, so a status comes from the stage that threw, not from the message: load options ->
-// INVALID_ARGUMENT, Model::load -> IO if the path cannot be opened as a regular file, else FORMAT; a run checks
+// INVALID_ARGUMENT, Model::load -> IO if the path cannot be opened as a regular file, else FORMAT, then the lock
+// of lock_weights (made here, after Model::load, so that its refusal is told from a bad file) -> RESOURCE; a run checks
 // sizes (check_call with values off) -> SHAPE, then values (check_call) -> VALUE, then runs -> INVALID_ARGUMENT,
 // then the action's values -> VALUE.
 #include "wam/wam.h"
@@ -136,6 +137,39 @@ wam::RunOptions to_options(const wam_run_options* options) {
   return o;
 }
 
+// wam_model_load and wam_model_load_with_options; `function` names the caller in its NULL-pointer messages.
+wam_status load_model(const char* function, const char* path, const wam_model_options& in, wam_model** out) {
+  if (out) *out = nullptr;
+  return guarded([&] {
+    if (!out) invalid(wam::cat(function, ": out is NULL"));
+    if (!path) invalid(wam::cat(function, ": path is NULL"));
+    wam::ModelOptions options;
+    options.isa = in.isa ? in.isa : "";
+    options.threads = in.threads;
+    if (in.threads < 0) invalid(wam::cat("threads: expected 0 (the machine's cores) or a positive number, got ", in.threads));
+    // The ISA is settled before the file is read, so that its errors are not taken for the file's.
+    as(WAM_ERROR_INVALID_ARGUMENT, [&] {
+      std::optional<wam::kernels::Isa> forced;
+      if (!options.isa.empty()) {
+        forced = wam::kernels::isa_from_name(options.isa);
+        if (!forced) wam::fail("isa: unknown ISA '", options.isa, "' (expected portable, avx2, avx512, avx512bf16 or amx)");
+      }
+      wam::kernels::choose_isa(forced);
+    });
+    auto model = std::make_unique<wam_model>();
+    try {
+      model->model = wam::Model::load(path, options);  // lock_weights stays off: the lock is its own stage below
+    } catch (const wam::Error& e) {
+      throw Failure{readable_regular_file(path) ? WAM_ERROR_FORMAT : WAM_ERROR_IO, e.what()};
+    }
+    // ModelOptions::lock_weights locks the same mapping inside the load (SafetensorsFile::lock); here a refusal
+    // is a RESOURCE status, and the model it leaves is freed (munmap), so nothing stays locked.
+    if (in.lock_weights) as(WAM_ERROR_RESOURCE, [&] { model->model->engine().bundle().lock(); });
+    for (const std::string& m : model->model->info().modalities) model->modalities.push_back(m.c_str());
+    *out = model.release();
+  });
+}
+
 }  // namespace
 
 extern "C" {
@@ -153,6 +187,7 @@ const char* wam_status_name(wam_status status) {
     case WAM_ERROR_SHAPE: return "shape";
     case WAM_ERROR_VALUE: return "value";
     case WAM_ERROR_INTERNAL: return "internal";
+    case WAM_ERROR_RESOURCE: return "resource";
   }
   return "unknown";
 }
@@ -160,32 +195,14 @@ const char* wam_status_name(wam_status status) {
 const char* wam_last_error(void) { return last_error.c_str(); }
 
 wam_status wam_model_load(const char* path, const char* isa, int threads, wam_model** out) {
-  if (out) *out = nullptr;
-  return guarded([&] {
-    if (!out) invalid("wam_model_load: out is NULL");
-    if (!path) invalid("wam_model_load: path is NULL");
-    wam::ModelOptions options;
-    options.isa = isa ? isa : "";
-    options.threads = threads;
-    if (threads < 0) invalid(wam::cat("threads: expected 0 (the machine's cores) or a positive number, got ", threads));
-    // The ISA is settled before the file is read, so that its errors are not taken for the file's.
-    as(WAM_ERROR_INVALID_ARGUMENT, [&] {
-      std::optional<wam::kernels::Isa> forced;
-      if (!options.isa.empty()) {
-        forced = wam::kernels::isa_from_name(options.isa);
-        if (!forced) wam::fail("isa: unknown ISA '", options.isa, "' (expected portable, avx2, avx512, avx512bf16 or amx)");
-      }
-      wam::kernels::choose_isa(forced);
-    });
-    auto model = std::make_unique<wam_model>();
-    try {
-      model->model = wam::Model::load(path, options);
-    } catch (const wam::Error& e) {
-      throw Failure{readable_regular_file(path) ? WAM_ERROR_FORMAT : WAM_ERROR_IO, e.what()};
-    }
-    for (const std::string& m : model->model->info().modalities) model->modalities.push_back(m.c_str());
-    *out = model.release();
-  });
+  wam_model_options options{};
+  options.isa = isa;
+  options.threads = threads;
+  return load_model("wam_model_load", path, options, out);
+}
+
+wam_status wam_model_load_with_options(const char* path, const wam_model_options* options, wam_model** out) {
+  return load_model("wam_model_load_with_options", path, options ? *options : wam_model_options{}, out);
 }
 
 void wam_model_free(wam_model* model) { delete model; }

@@ -45,6 +45,11 @@ wam_test(runtime_test
   SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp
   LIBS wam_runtime)
 
+# `wam bench --plot`'s figure (tools/bench_plot.cpp, compiled in: it is part of the wam executable).
+wam_test(bench_plot_test
+  SOURCES tools/bench_plot_test.cpp ${CMAKE_SOURCE_DIR}/tools/bench_plot.cpp
+  LIBS wam_base wam_opencv_core wam_opencv_imgproc wam_opencv_imgcodecs)
+
 # The `wam` binary end to end; the test runs the real executable.
 wam_test(tools_test
   SOURCES tools/cli_test.cpp

@@ -1,10 +1,12 @@
 #include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <iomanip>
 #include <iostream>
 #include <map>
+#include <numeric>
 #include <nlohmann/json.hpp>
 #include <thread>
 #include <unistd.h>
@@ -36,6 +38,7 @@ struct Samples {
   std::map<int, int> budgets;
   double evaluations = 0;
   int calls = 0;
+  std::vector<PlotCall> plot;  // each timed call, for --plot
 };
 
 }  // namespace
@@ -144,12 +147,12 @@ Command add_bench_command(CLI::App& app) {
         ++s.budgets[o.budget];
         s.evaluations += o.evaluations;
         ++s.calls;
+        s.plot.push_back({o.budget, o.call_ms, o.prologue_ms, std::accumulate(o.step_ms.begin(), o.step_ms.end(), 0.0), o.scheduler_ms});
         sequence[row].push_back(position++);
       }
     }
     if (tty) std::cerr << "\r" << std::string(60, ' ') << "\r";
     json fixed_rows = json::array(), policy_rows = json::array();
-    std::vector<PlotPoint> fixed_points, policy_points;
     for (size_t row = 0; row < rows.size(); ++row) {
       const Policy& policy = rows[row];
       const std::string name = policy.name();
@@ -173,13 +176,11 @@ Command add_bench_command(CLI::App& app) {
       if (policy.kind == Policy::Kind::fixed) {
         fixed_rows.push_back({{"budget", policy.budget}, {"evaluations", s.evaluations / s.calls}, {"prologue_ms", pro}, {"step_ms", step},
                               {"call_ms", call}, {"step_gflops", gflops}, {"sequence", sequence[row]}});
-        fixed_points.push_back({double(policy.budget), p50, name});
       } else {
         policy_rows.push_back({{"policy", name}, {"mean_budget", mean_budget}, {"mean_evaluations", s.evaluations / s.calls},
                                {"budget_histogram", histogram}, {"scheduler_ms", sched},
                                {"scheduler_share", sched["p50"].get<double>() / p50}, {"prologue_ms", pro}, {"step_ms", step},
                                {"call_ms", call}, {"sequence", sequence[row]}});
-        policy_points.push_back({mean_budget, p50, name});
       }
     }
     for (const auto& p : policy_rows)
@@ -196,7 +197,17 @@ Command add_bench_command(CLI::App& app) {
       profiler->write_chrome_trace(a->trace);
       if (profiler->dropped()) std::cerr << "trace: " << profiler->dropped() << " events did not fit the profiler's buffer (fewer --calls or rows)\n";
     }
-    if (!a->plot.empty()) write_latency_plot(a->plot, fixed_points, policy_points, cat(a->model, " (", kernels::isa_name(model->isa()), ", ", a->threads, " threads)"));
+    if (!a->plot.empty()) {
+      std::vector<PlotRow> plot_rows;
+      for (size_t row = 0; row < rows.size(); ++row)
+        plot_rows.push_back({rows[row].name(), rows[row].kind == Policy::Kind::fixed, samples[row].plot});
+      std::string dtype(dtype_name(model->bundle().gemm_dtype()));
+      std::transform(dtype.begin(), dtype.end(), dtype.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+      write_latency_plot(a->plot, plot_rows,
+                         {.cpu = host_cpu_model(), .isa = std::string(kernels::isa_name(model->isa())), .threads = a->threads,
+                          .bundle = fs::path(a->model).filename().string(), .gemm_dtype = dtype, .bundle_bytes = model->bundle().file_size(),
+                          .calls = a->calls, .warmup = a->warmup, .interleaved = true, .mlock = a->mlock, .pause_s = a->pause_s});
+    }
     return 0;
   }};
 }

@@ -31,10 +31,11 @@ typedef enum wam_status {
   WAM_ERROR_FORMAT,           /* the file is readable but not a valid bundle for this engine */
   WAM_ERROR_SHAPE,            /* a buffer's element count does not match the model's shape for it */
   WAM_ERROR_VALUE,            /* a non-finite (or beyond +-1e18) input, or a non-finite action */
-  WAM_ERROR_INTERNAL          /* out of memory, or an engine failure no argument explains */
+  WAM_ERROR_INTERNAL,         /* out of memory, or an engine failure no argument explains */
+  WAM_ERROR_RESOURCE          /* the system refused what a load option asked for: a lock_weights beyond RLIMIT_MEMLOCK */
 } wam_status;
 
-/* "ok", "invalid argument", "io", "format", "shape", "value", "internal"; "unknown" for anything else. */
+/* "ok", "invalid argument", "io", "format", "shape", "value", "internal", "resource"; "unknown" for anything else. */
 const char* wam_status_name(wam_status status);
 
 /* The message of the last failing call on this thread ("" if none has failed). A successful call leaves it
@@ -64,6 +65,22 @@ typedef struct wam_model_info {
  * runs (or $WAM_ISA), else portable | avx2 | avx512 | avx512bf16 | amx. `threads`: per session, 0 = the
  * machine's cores. On success *out is a model to release with wam_model_free; on failure *out is NULL. */
 wam_status wam_model_load(const char* path, const char* isa, int threads, wam_model** out);
+
+/* The load options of wam_model_load_with_options. A zero-initialized struct (or a NULL pointer) is the
+ * defaults: the best ISA, the machine's cores, weights not locked. */
+typedef struct wam_model_options {
+  const char* isa;    /* as wam_model_load's `isa` */
+  int threads;        /* as wam_model_load's `threads` */
+  int lock_weights;   /* nonzero: also lock the bundle's pages in memory (mlock), so that memory pressure cannot
+                         page the weights out between calls. A lock the system refuses (an RLIMIT_MEMLOCK below
+                         the bundle's size, without CAP_IPC_LOCK) is WAM_ERROR_RESOURCE, its message naming the
+                         file, the bytes asked for and the limit; *out is then NULL and nothing stays locked. */
+} wam_model_options;
+
+/* wam_model_load with options: wam_model_load(path, isa, threads, out) is this with {isa, threads, 0}. The
+ * options are checked before the file is read (INVALID_ARGUMENT), then the bundle (IO, FORMAT), then the lock
+ * (RESOURCE). */
+wam_status wam_model_load_with_options(const char* path, const wam_model_options* options, wam_model** out);
 void wam_model_free(wam_model* model); /* NULL is a no-op */
 
 /* Fills *info. Its pointers point into the model and stay valid until wam_model_free. */

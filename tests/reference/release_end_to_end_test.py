@@ -343,7 +343,7 @@ def main():
                 continue
             else:
                 ok, out = run(script_cmd(importer) + [pt, "--stats", stats_path, "--task", task, "--config", config_yaml,
-                                                      "-o", export, "--dtype", "f32"], "import-fastwam")
+                                                      "-o", export, "--dtype", "f32", "--wam", wam], "import-fastwam")
                 if not tally.check(ok, f"{task}: import-fastwam" + ("" if ok else "\n" + out)):
                     continue
             # 3. the bundles

@@ -12,6 +12,11 @@
 #include <memory>
 #include <thread>
 
+#include <linux/capability.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
 #include "base/random.h"
 #include "importer/synth.h"
 #include "runtime/bundle.h"
@@ -368,10 +373,124 @@ TEST_F(CApiTest, RunsAfterTheFirstAllocateNothing) {
   }
 }
 
+// The sanitizers' runtimes replace mlock with a no-op that returns 0 (compiler-rt's sanitizer_common), so under
+// them a lock is never refused and locks nothing; the plain build, which CI runs first, checks both.
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+#define WAM_MLOCK_IS_A_NOOP 1
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer) || __has_feature(thread_sanitizer)
+#define WAM_MLOCK_IS_A_NOOP 1
+#endif
+#endif
+
+// The memory this process has locked, in KiB (VmLck of /proc/self/status).
+int64_t locked_kib() {
+  std::ifstream status("/proc/self/status");
+  for (std::string line; std::getline(status, line);)
+    if (line.rfind("VmLck:", 0) == 0) return std::stoll(line.substr(6));
+  return -1;
+}
+
+// Runs `body` on a thread of its own without CAP_IPC_LOCK in its effective set (capabilities are per thread;
+// the thread ends with the drop) and with RLIMIT_MEMLOCK's soft limit at `bytes` (per process: restored after).
+// A root process with CAP_IPC_LOCK would otherwise ignore the limit.
+[[maybe_unused]] void with_memlock_limit(rlim_t bytes, const std::function<void()>& body) {
+  struct rlimit saved {};
+  ASSERT_EQ(::getrlimit(RLIMIT_MEMLOCK, &saved), 0);
+  std::string failure;
+  std::thread([&] {
+    __user_cap_header_struct header{_LINUX_CAPABILITY_VERSION_3, 0};
+    __user_cap_data_struct caps[2]{};
+    if (::syscall(SYS_capget, &header, caps) != 0) return void(failure = "capget failed");
+    caps[0].effective &= ~(1u << CAP_IPC_LOCK);
+    if (::syscall(SYS_capset, &header, caps) != 0) return void(failure = "capset failed");
+    struct rlimit low = saved;
+    low.rlim_cur = std::min<rlim_t>(bytes, saved.rlim_max);
+    if (::setrlimit(RLIMIT_MEMLOCK, &low) != 0) return void(failure = "setrlimit failed");
+    body();
+    ::setrlimit(RLIMIT_MEMLOCK, &saved);
+  }).join();
+  EXPECT_EQ(failure, "");
+  struct rlimit now {};
+  ASSERT_EQ(::getrlimit(RLIMIT_MEMLOCK, &now), 0);
+  EXPECT_EQ(now.rlim_cur, saved.rlim_cur);
+}
+
+// wam_model_load_with_options: the options of wam_model_load plus lock_weights, which locks the bundle's pages
+// (VmLck grows by its size while the model lives) and, refused by a low RLIMIT_MEMLOCK, is WAM_ERROR_RESOURCE
+// with a message naming the file and the limit, not a crash and not a FORMAT error.
+TEST_F(CApiTest, LockWeightsLocksTheBundleOrSaysWhichLimitRefusedIt) {
+  const uint64_t bundle_kib = std::filesystem::file_size(bundle()) / 1024;
+  ASSERT_GT(bundle_kib, 64u);  // larger than the limit set below
+  wam_model_options options{};
+  options.threads = 2;
+  options.lock_weights = 1;
+  wam_model* locked = nullptr;
+  const int64_t before = locked_kib();
+  ASSERT_EQ(wam_model_load_with_options(bundle().c_str(), &options, &locked), WAM_OK) << wam_last_error();
+#ifndef WAM_MLOCK_IS_A_NOOP
+  EXPECT_GE(locked_kib() - before, int64_t(bundle_kib));
+#endif
+  // The locked model runs the same call bit for bit.
+  wam_session* session = nullptr;
+  ASSERT_EQ(wam_session_create(locked, &session), WAM_OK) << wam_last_error();
+  Call call(info_, 12), want(info_, 12);
+  const wam_run_options run{"fixed:2", 0, 0};
+  ASSERT_EQ(wam_session_run(session, &call.in, &call.out, &run), WAM_OK) << wam_last_error();
+  ASSERT_EQ(wam_session_run(session_, &want.in, &want.out, &run), WAM_OK) << wam_last_error();
+  EXPECT_TRUE(same_bits(call.action, want.action));
+  wam_session_free(session);
+  wam_model_free(locked);
+  EXPECT_EQ(locked_kib(), before);
+
+  // NULL options and a zeroed struct are the defaults; bad options fail as wam_model_load's do, before the file.
+  wam_model* m = reinterpret_cast<wam_model*>(this);
+  ASSERT_EQ(wam_model_load_with_options(bundle().c_str(), nullptr, &m), WAM_OK) << wam_last_error();
+  wam_model_free(m);
+  const wam_model_options zero{};
+  ASSERT_EQ(wam_model_load_with_options(bundle().c_str(), &zero, &m), WAM_OK) << wam_last_error();
+  wam_model_free(m);
+  wam_model_options bad = options;
+  bad.isa = "sse9";
+  EXPECT_EQ(wam_model_load_with_options("/no/such/file", &bad, &m), WAM_ERROR_INVALID_ARGUMENT);
+  EXPECT_THAT(wam_last_error(), HasSubstr("sse9"));
+  bad = options;
+  bad.threads = -1;
+  EXPECT_EQ(wam_model_load_with_options(bundle().c_str(), &bad, &m), WAM_ERROR_INVALID_ARGUMENT);
+  EXPECT_THAT(wam_last_error(), HasSubstr("threads"));
+  EXPECT_EQ(wam_model_load_with_options(nullptr, &options, &m), WAM_ERROR_INVALID_ARGUMENT);
+  EXPECT_THAT(wam_last_error(), HasSubstr("wam_model_load_with_options: path is NULL"));
+  EXPECT_EQ(wam_model_load_with_options(bundle().c_str(), &options, nullptr), WAM_ERROR_INVALID_ARGUMENT);
+  // The file is read before anything is locked: a missing bundle is IO, a damaged one FORMAT.
+  const std::string missing = (*dir_ / "no-such.wamb").string();
+  EXPECT_EQ(wam_model_load_with_options(missing.c_str(), &options, &m), WAM_ERROR_IO);
+  EXPECT_THAT(wam_last_error(), HasSubstr(missing));
+  EXPECT_EQ(m, nullptr);
+
+#ifdef WAM_MLOCK_IS_A_NOOP
+  GTEST_SKIP() << "the sanitizer runtime's mlock never fails; the refusal is checked in the plain build";
+#else
+  with_memlock_limit(64 * 1024, [&] {
+    wam_model* refused = reinterpret_cast<wam_model*>(this);
+    EXPECT_EQ(wam_model_load_with_options(bundle().c_str(), &options, &refused), WAM_ERROR_RESOURCE);
+    EXPECT_EQ(refused, nullptr);
+    const std::string message = wam_last_error();  // this thread's
+    EXPECT_THAT(message, HasSubstr(bundle() + ": cannot lock its "));
+    EXPECT_THAT(message, HasSubstr("this process may lock 65536 bytes (RLIMIT_MEMLOCK)"));
+    // Without the lock the same limit loads.
+    options.lock_weights = 0;
+    EXPECT_EQ(wam_model_load_with_options(bundle().c_str(), &options, &refused), WAM_OK) << wam_last_error();
+    wam_model_free(refused);
+  });
+  EXPECT_EQ(locked_kib(), before);
+#endif
+}
+
 TEST(CApiStatus, EveryStatusHasAName) {
   EXPECT_STREQ(wam_status_name(WAM_OK), "ok");
   EXPECT_STREQ(wam_status_name(WAM_ERROR_SHAPE), "shape");
   EXPECT_STREQ(wam_status_name(WAM_ERROR_INTERNAL), "internal");
+  EXPECT_STREQ(wam_status_name(WAM_ERROR_RESOURCE), "resource");
   EXPECT_STREQ(wam_status_name(static_cast<wam_status>(99)), "unknown");
 }
 

@@ -441,6 +441,14 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
     EXPECT_TRUE(p["scheduler_ms"].contains("p99"));
   }
   EXPECT_GT(fs::file_size(plot), 1000u);
+  {  // a PNG of 1200 x 800 (tools/bench_plot.h): the signature, then IHDR's big-endian width and height
+    const std::string png = read_text_file(plot);
+    ASSERT_GT(png.size(), 24u);
+    EXPECT_EQ(png.substr(0, 8), "\x89PNG\r\n\x1a\n");
+    auto be32 = [&](size_t at) { return (uint32_t(uint8_t(png[at])) << 24) | (uint32_t(uint8_t(png[at + 1])) << 16) | (uint32_t(uint8_t(png[at + 2])) << 8) | uint8_t(png[at + 3]); };
+    EXPECT_EQ(be32(16), 1200u);
+    EXPECT_EQ(be32(20), 800u);
+  }
   // Interleaved: every round runs each of the 5 rows once, so each row's 3 timed calls are one per round, and
   // together the rows' positions are the whole run 0..14.
   EXPECT_EQ(j["interleaved"], true);
@@ -467,6 +475,8 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--policy", "adaptive,bogus"}, {"--policy", "bogus"}));
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--budgets", "3-1"}, {"--budgets", "3-1"}));
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
+  const std::string nowhere = (tmp / "no-such-dir" / "plot.png").string();
+  EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", nowhere}, {nowhere, "directory does not exist"}));
 }
 
 // --pause idles before every timed call and says so in the table and the JSON; a bad value is an error.
