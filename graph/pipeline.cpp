@@ -9,6 +9,7 @@
 #include "graph/passes/dead_code.h"
 #include "graph/passes/fusion.h"
 #include "graph/passes/hoisting.h"
+#include "graph/passes/instruction_split.h"
 #include "graph/passes/lora_fusion.h"
 
 namespace wam {
@@ -79,6 +80,11 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
   // 3. The prologue: its video expert runs at t = 0, a constant, so its time conditioning folds too.
   run_constant_folding(prologue, ctx);
   run_dead_code_elimination(prologue, ctx);
+  // 3b. What reads the instruction alone becomes its own graph (after folding: what is left reading only
+  // weights and constants is nothing it must carry).
+  m.instruction = run_instruction_split(prologue, graphs.instruction_inputs, ctx);
+  run_cse(m.instruction, ctx);
+  run_fusion(m.instruction, ctx);
   run_cse(prologue, ctx);
   run_fusion(prologue, ctx);
   // 4. One step per interval: fold (t, r), then fuse (the modulation vectors are constants by now).
@@ -122,7 +128,7 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
     m.teacher = std::move(t);
   }
 
-  std::vector<const Graph*> graphs_read = {&prologue, &m.scheduler};
+  std::vector<const Graph*> graphs_read = {&m.instruction, &prologue, &m.scheduler};
   for (const Graph& s : m.steps) graphs_read.push_back(&s);
   if (m.teacher) graphs_read.push_back(&m.teacher->step), graphs_read.push_back(&m.teacher->prologue);
   keep_used_weights(m, weights, *ctx.derived, graphs_read);

@@ -36,6 +36,9 @@ struct CompiledTeacher {
 };
 
 struct CompiledModel {
+  // What depends on the instruction alone (run when it changes; no nodes if nothing does), and the rest of
+  // the prologue, which reads the instruction graph's outputs as inputs.
+  Graph instruction{"instruction"};
   Graph prologue{"prologue"};
   std::vector<Interval> intervals;
   std::vector<Graph> steps;  // steps[i] runs intervals[i]

@@ -91,10 +91,11 @@ void check_graph_numbers(const json& g, const std::string& label) {
 }
 
 // A session copies its inputs into a graph's input slots and reads its outputs by name, with buffers sized by
-// the config: every input of `compiled` must be an input of `built` (the builder's graph for this config) or,
-// for a step, an output of `prologue`, with the same dtype and shape; every output of `built` named in
-// `outputs` must be an output of `compiled` with its dtype and shape.
-void check_interface(const Graph& compiled, const Graph& built, const Graph* prologue, const std::vector<std::string>& outputs) {
+// the config: every input of `compiled` must be an input of `built` (the builder's graph for this config) or
+// an output of `provider` (for a step the prologue, for the prologue the instruction graph), with the same
+// dtype and shape; every output of `built` named in `outputs` must be an output of `compiled` with its dtype
+// and shape.
+void check_interface(const Graph& compiled, const Graph& built, const Graph* provider, const std::vector<std::string>& outputs) {
   const std::string what = cat("graph '", compiled.name(), "'");
   for (const auto& [name, id] : compiled.outputs())
     if (id < 0 || size_t(id) >= compiled.values().size()) fail(what, ": output '", name, "' names value ", id, ", which does not exist");
@@ -106,8 +107,8 @@ void check_interface(const Graph& compiled, const Graph& built, const Graph* pro
   for (ValueId id : compiled.inputs()) {
     const Value& v = compiled.value(id);
     const ValueId b = built.find(v.name);
-    const Value* want = b >= 0 && built.value(b).role == Role::Input ? &built.value(b) : prologue ? output_of(*prologue, v.name) : nullptr;
-    if (!want) fail(what, ": input '", v.name, "' is not an input of this config's graph", prologue ? " nor a prologue output" : "");
+    const Value* want = b >= 0 && built.value(b).role == Role::Input ? &built.value(b) : provider ? output_of(*provider, v.name) : nullptr;
+    if (!want) fail(what, ": input '", v.name, "' is not an input of this config's graph", provider ? cat(" nor an output of '", provider->name(), "'") : "");
     if (want->dtype != v.dtype || want->shape != v.shape)
       fail(what, ": input '", v.name, "' is ", dtype_name(v.dtype), shape_str(v.shape), ", this config needs ", dtype_name(want->dtype),
            shape_str(want->shape));
@@ -156,7 +157,7 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   say(cat("compiled ", m.steps.size(), " step intervals; LoRA applied ", m.report.count("lora.applied") ? m.report.at("lora.applied") : 0));
 
   // Tensors: packed GEMM weights, plain weights, constants (deduplicated by content).
-  std::vector<const Graph*> all_graphs = {&m.prologue};
+  std::vector<const Graph*> all_graphs = {&m.instruction, &m.prologue};
   if (ex.config.has_scheduler) all_graphs.push_back(&m.scheduler);
   for (const Graph& s : m.steps) all_graphs.push_back(&s);
   if (m.teacher) all_graphs.push_back(&m.teacher->prologue), all_graphs.push_back(&m.teacher->step);
@@ -254,6 +255,7 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
                    {"weights", weight_index},
                    {"report", report}};
   if (ex.config.has_scheduler) manifest["graphs"]["scheduler"] = graph_to_json(m.scheduler, constant_tensor(m.scheduler));
+  if (!m.instruction.nodes().empty()) manifest["graphs"]["instruction"] = graph_to_json(m.instruction, constant_tensor(m.instruction));
   if (m.teacher)
     manifest["graphs"]["teacher"] = {{"prologue", graph_to_json(m.teacher->prologue, constant_tensor(m.teacher->prologue))},
                                      {"step", graph_to_json(m.teacher->step, constant_tensor(m.teacher->step))}};
@@ -350,8 +352,10 @@ Bundle Bundle::open(const fs::path& path) {
         fail(b.config_.has_scheduler ? "the config has a scheduler but the bundle no scheduler graph"
                                      : "the bundle has a scheduler graph but its config no scheduler");
       if (b.config_.has_scheduler) check_graph_numbers(graphs.at("scheduler"), "scheduler");
+      if (graphs.contains("instruction")) check_graph_numbers(graphs.at("instruction"), "instruction");
       if (graphs.contains("teacher"))
         for (const char* g : {"prologue", "step"}) check_graph_numbers(graphs.at("teacher").at(g), cat("teacher ", g));
+      b.instruction_ = std::make_unique<Graph>(graphs.contains("instruction") ? graph_from_json(graphs.at("instruction"), constant) : Graph("instruction"));
       b.prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("prologue"), constant));
       b.scheduler_ = std::make_unique<Graph>(b.config_.has_scheduler ? graph_from_json(graphs.at("scheduler"), constant) : Graph("scheduler"));
       const json& index = graphs.at("step_constants");
@@ -376,7 +380,8 @@ Bundle Bundle::open(const fs::path& path) {
       }
       // What sessions copy in and out, checked against the graphs this config builds.
       const ModelGraphs student = build_fastwam(b.config_, FastWamOptions{{}, true});
-      check_interface(*b.prologue_, student.prologue, nullptr, {});
+      check_interface(*b.instruction_, student.prologue, nullptr, {});
+      check_interface(*b.prologue_, student.prologue, b.instruction_.get(), {});
       if (b.config_.has_scheduler) check_interface(*b.scheduler_, student.scheduler, nullptr, {"risk", "benefit"});
       for (const Graph& step : b.steps_) check_interface(step, student.step, b.prologue_.get(), {"velocity", "hidden"});
       if (b.teacher_step_) {
@@ -385,7 +390,8 @@ Bundle Bundle::open(const fs::path& path) {
         check_interface(*b.teacher_step_, teacher.step, b.teacher_prologue_.get(), {"velocity", "hidden"});
       }
       // Every weight a graph reads is in the index with the graph's shape.
-      std::vector<const Graph*> all = {b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};  // an absent scheduler reads none
+      // An absent scheduler or instruction graph reads none.
+      std::vector<const Graph*> all = {b.instruction_.get(), b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};
       if (b.teacher_step_) all.push_back(b.teacher_prologue_.get()), all.push_back(b.teacher_step_.get());
       for (const Graph* g : all)
         for (ValueId id : g->weights()) {

@@ -4,7 +4,7 @@
 //   wam.format          "anystep-wam-bundle"
 //   wam.format_version  "1"
 //   wam.manifest        JSON: family, config, stats, gemm dtype, budgets, intervals, the compiled graphs
-//                       (prologue, one step structure with a constant index per interval, the scheduler
+//                       (the instruction's, if any, prologue, one step structure with a constant index per interval, the scheduler
 //                       unless the model has none, and
 //                       with --keep-lora the teacher's prologue and step),
 //                       the weight index (packed or plain, shape) and the compiler's report
@@ -28,7 +28,8 @@
 
 namespace wam {
 
-constexpr int kBundleFormatVersion = 1;
+// 2: the instruction's graph split out of the prologue (bundles of version 1 are refused: convert again).
+constexpr int kBundleFormatVersion = 2;
 
 struct ConvertOptions {
   DType dtype = DType::F32;   // of the packed GEMM weights
@@ -50,6 +51,10 @@ class Bundle {
   const ModelConfig& config() const { return config_; }
   const NormStats& stats() const { return stats_; }
   DType gemm_dtype() const { return gemm_dtype_; }
+  // The instruction's graph (graph/passes/instruction_split.h): no nodes if nothing depends on the
+  // instruction alone. The prologue reads its outputs.
+  bool has_instruction() const { return !instruction_->nodes().empty(); }
+  const Graph& instruction() const { return *instruction_; }
   const Graph& prologue() const { return *prologue_; }
   bool has_scheduler() const { return config_.has_scheduler; }
   const Graph& scheduler() const { return *scheduler_; }  // empty (no nodes) without a scheduler
@@ -76,7 +81,7 @@ class Bundle {
   ModelConfig config_;
   NormStats stats_;
   DType gemm_dtype_ = DType::F32;
-  std::unique_ptr<Graph> prologue_, scheduler_, teacher_prologue_, teacher_step_;
+  std::unique_ptr<Graph> instruction_, prologue_, scheduler_, teacher_prologue_, teacher_step_;
   std::vector<Interval> intervals_;
   std::vector<Graph> steps_;
   TensorMap plain_, packed_;

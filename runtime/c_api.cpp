@@ -134,6 +134,7 @@ wam::RunOptions to_options(const wam_run_options* options) {
     invalid(wam::cat("deadline_ms: expected 0 (none) or a positive number of milliseconds, got ", options->deadline_ms));
   o.deadline_ms = options->deadline_ms;
   o.allow_nonfinite = options->allow_nonfinite != 0;
+  o.reuse_instruction = options->recompute_instruction == 0;
   return o;
 }
 
@@ -269,6 +270,8 @@ wam_status wam_session_run(wam_session* session, const wam_inputs* inputs, wam_o
     outputs->deadline_lowered = out.deadline_lowered ? 1 : 0;
     outputs->evaluations = out.evaluations;
     outputs->prologue_ms = out.prologue_ms;
+    outputs->instruction_reused = out.instruction_reused ? 1 : 0;
+    outputs->instruction_ms = out.instruction_ms;
     outputs->scheduler_ms = out.scheduler_ms;
     outputs->call_ms = out.call_ms;
   });

@@ -18,8 +18,13 @@ class Denoiser {
   // Whether the interval (t, r) can be evaluated (a bundle has only its budgets' intervals compiled).
   virtual bool has_interval(double t, double r) const = 0;
 
+  // What a prologue did with the instruction's stage (graph/passes/instruction_split.h).
+  struct InstructionUse {
+    bool reused = false;  // kept from the previous call (the same instruction, reuse allowed)
+    double ms = 0;        // spent computing it
+  };
   // The call's context from validated inputs; `state_normalized` [P] is stats()-normalized proprio.
-  virtual void prologue(const Inputs& inputs, const float* state_normalized) = 0;
+  virtual InstructionUse prologue(const Inputs& inputs, const float* state_normalized, bool reuse_instruction) = 0;
   // u(x, t, r; c) [H, A] into `u`, and the last block's output [H, hidden] into `hidden` if non-null.
   virtual void velocity(const float* x, double t, double r, float* u, float* hidden) = 0;
   // The scheduler on the preview's features (docs/fastwam.md): risk [M], benefit [B, M].

@@ -20,8 +20,13 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
   if (options.prefault) b.prefault();
   model->weights_ = std::make_unique<WeightStorePacked>(b.plain_weights(), b.gemm_dtype(), &b.packed_weights());
   PlanOptions po{b.gemm_dtype(), model->isa_, options.threads, {}};
-  model->prologue_ = Plan::build(b.prologue(), *model->weights_, po);
   if (b.has_scheduler()) model->scheduler_ = Plan::build(b.scheduler(), *model->weights_, po);
+  PlanOptions pro = po;
+  if (b.has_instruction()) {
+    model->instruction_ = Plan::build(b.instruction(), *model->weights_, po);
+    for (const auto& [name, slot] : model->instruction_->outputs()) pro.external_inputs.push_back(name);
+  }
+  model->prologue_ = Plan::build(b.prologue(), *model->weights_, pro);
   for (const auto& [name, slot] : model->prologue_->outputs()) po.external_inputs.push_back(name);
   for (size_t i = 0; i < b.intervals().size(); ++i) model->steps_.push_back(Plan::build(b.step(i), *model->weights_, po));
   if (b.has_teacher()) {
@@ -36,6 +41,11 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
 const Plan& EngineModel::scheduler() const {
   if (!scheduler_) fail(bundle_.path().string(), ": has no scheduler (", no_scheduler_reason(config()), ")");
   return *scheduler_;
+}
+
+const Plan& EngineModel::instruction() const {
+  if (!instruction_) fail(bundle_.path().string(), ": has no instruction stage (nothing of its prologue depends on the instruction alone)");
+  return *instruction_;
 }
 
 const Plan& EngineModel::teacher_prologue() const {
@@ -67,6 +77,17 @@ EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(
     scratch = std::max(scratch, model_->step(i).scratch_floats_per_thread());
   }
   scratch = std::max(scratch, model_->prologue().scratch_floats_per_thread());
+  if (model_->has_instruction()) {
+    const Plan& instruction = model_->instruction();
+    scratch = std::max(scratch, instruction.scratch_floats_per_thread());
+    // Its own arena, which only it writes: its outputs outlive the call. Its scratch is the prologue's.
+    instruction_.reserve(instruction.arena_bytes(), 0);
+    size_t key = 0;
+    for (const auto& [name, slot] : instruction.inputs()) key += slot.bytes();
+    instruction_key_.resize(key);
+    for (const std::string& name : model_->prologue().external_inputs())
+      prologue_externals_.push_back(instruction_.data() + instruction.output(name).offset);
+  }
   context_.reserve(model_->prologue().arena_bytes(), scratch * size_t(pool_.threads()));
   work_.reserve(arena, scratch * size_t(pool_.threads()));
   if (model_->has_scheduler()) scheduler_.reserve(model_->scheduler().arena_bytes(), scratch * size_t(pool_.threads()));
@@ -94,22 +115,61 @@ void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions
   profiler_ = nullptr;
 }
 
-void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const Inputs& in, const float* state_normalized) {
-  const ModelConfig& c = model_->config();
-  auto put = [&](const std::string& name, const void* data) { std::memcpy(arena + p.input(name).offset, data, p.input(name).bytes()); };
-  put("text", in.text.data());
-  put("obs_latent", in.obs_latent.data());
-  put("state", state_normalized);
-  // The steps read the mask too, but the prologue's planner may reuse its input slot: keep a copy.
-  fill_context_mask(in, c.text_len, true, context_mask_.data());
-  std::memcpy(arena + p.input("context_mask").offset, context_mask_.data(), context_mask_.size());
+// The call's bytes of the builder's prologue input `name` (context_mask_ filled for this call).
+const void* EngineSession::prologue_input(const std::string& name, const Inputs& in, const float* state_normalized) const {
+  if (name == "text") return in.text.data();
+  if (name == "obs_latent") return in.obs_latent.data();
+  if (name == "state") return state_normalized;
+  if (name == "context_mask") return context_mask_.data();
+  fail("plan ", model_->prologue().name(), ": input '", name, "' is not one a call provides");
 }
 
-void EngineSession::prologue(const Inputs& in, const float* state_normalized) {
+// Call after filling context_mask_ for this call.
+void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const Inputs& in, const float* state_normalized) {
+  for (const auto& [name, slot] : p.inputs()) std::memcpy(arena + slot.offset, prologue_input(name, in, state_normalized), slot.bytes());
+}
+
+// Runs the instruction's plan unless its inputs equal, byte for byte, those of its last run in this session
+// (and reuse is allowed): then its arena still holds exactly the outputs this call would compute. Returns
+// whether it was kept.
+bool EngineSession::run_instruction(const Inputs& in, const float* state_normalized) {
+  const Plan& p = model_->instruction();
+  bool same = instruction_valid_ && reuse_instruction_;
+  size_t at = 0;
+  for (const auto& [name, slot] : p.inputs()) {
+    same = same && std::memcmp(instruction_key_.data() + at, prologue_input(name, in, state_normalized), slot.bytes()) == 0;
+    at += slot.bytes();
+  }
+  if (same) return true;
+  instruction_valid_ = false;  // until the run below completes (a throwing kernel leaves no stale key)
+  at = 0;
+  for (const auto& [name, slot] : p.inputs()) {
+    const void* bytes = prologue_input(name, in, state_normalized);
+    std::memcpy(instruction_key_.data() + at, bytes, slot.bytes());
+    std::memcpy(instruction_.data() + slot.offset, bytes, slot.bytes());
+    at += slot.bytes();
+  }
+  ProfileScope step(profiler_, ProfileKind::step, "instruction", p.name().c_str());
+  p.run(instruction_.data(), context_.scratch(), pool_, nullptr, profiler_);
+  instruction_valid_ = true;
+  return false;
+}
+
+Denoiser::InstructionUse EngineSession::prologue(const Inputs& in, const float* state_normalized, bool reuse_instruction) {
+  InstructionUse use;
   const Plan& p = model_->prologue();
+  // The steps read the mask too, but the prologue's planner may reuse its input slot: keep a copy.
+  fill_context_mask(in, model_->config().text_len, true, context_mask_.data());
+  if (model_->has_instruction()) {
+    reuse_instruction_ = reuse_instruction;
+    const auto start = std::chrono::steady_clock::now();
+    use.reused = run_instruction(in, state_normalized);
+    if (!use.reused) use.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  }
   write_prologue_inputs(p, context_.data(), in, state_normalized);
   ProfileScope step(profiler_, ProfileKind::step, "prologue", p.name().c_str());
-  p.run(context_.data(), context_.scratch(), pool_, nullptr, profiler_);
+  p.run(context_.data(), context_.scratch(), pool_, prologue_externals_.empty() ? nullptr : prologue_externals_.data(), profiler_);
+  return use;
 }
 
 void EngineSession::velocity(const float* x, double t, double r, float* u, float* hidden) {
@@ -144,9 +204,9 @@ void EngineSession::scheduler(const float* hidden, const float* velocity, const 
   std::memcpy(benefit, arena + p.output("benefit").offset, p.output("benefit").bytes());
 }
 
-void EngineSession::run_prologue(const CallInputs& in) {
+Denoiser::InstructionUse EngineSession::run_prologue(const CallInputs& in, bool reuse_instruction) {
   const std::vector<float> state = normalize_state(in.state.to_f32(), stats().state_mean, stats().state_std);
-  prologue(input_views(in), state.data());
+  return prologue(input_views(in), state.data(), reuse_instruction);
 }
 
 std::vector<float> EngineSession::velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden) {
@@ -161,7 +221,9 @@ void EngineSession::run_teacher_prologue(const CallInputs& in) {
   const Plan& p = model_->teacher_prologue();
   teacher_context_.reserve(p.arena_bytes(), std::max(p.scratch_floats_per_thread(), model_->teacher_step().scratch_floats_per_thread()) * size_t(pool_.threads()));
   const std::vector<float> state = normalize_state(in.state.to_f32(), stats().state_mean, stats().state_std);
-  write_prologue_inputs(p, teacher_context_.data(), input_views(in), state.data());
+  const Inputs views = input_views(in);
+  fill_context_mask(views, model_->config().text_len, true, context_mask_.data());
+  write_prologue_inputs(p, teacher_context_.data(), views, state.data());
   p.run(teacher_context_.data(), teacher_context_.scratch(), pool_);
 }
 

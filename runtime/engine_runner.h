@@ -35,6 +35,10 @@ class EngineModel {
   const ModelConfig& config() const { return bundle_.config(); }
   kernels::Isa isa() const { return isa_; }
   int threads() const { return threads_; }
+  // The instruction's plan (graph/passes/instruction_split.h), if the bundle has one; the prologue reads its
+  // outputs in place.
+  bool has_instruction() const { return instruction_ != nullptr; }
+  const Plan& instruction() const;  // throws wam::Error for a bundle without one
   const Plan& prologue() const { return *prologue_; }
   bool has_scheduler() const { return scheduler_ != nullptr; }
   const Plan& scheduler() const;  // throws wam::Error for a model without a scheduler
@@ -53,12 +57,14 @@ class EngineModel {
   kernels::Isa isa_ = kernels::Isa::portable;
   int threads_ = 1;
   std::unique_ptr<WeightStorePacked> weights_;
-  std::unique_ptr<Plan> prologue_, scheduler_, teacher_prologue_, teacher_step_;
+  std::unique_ptr<Plan> instruction_, prologue_, scheduler_, teacher_prologue_, teacher_step_;
   std::vector<std::unique_ptr<Plan>> steps_;
 };
 
-// One caller's memory and the policy on the engine: the prologue's arena (its outputs, the call's context,
-// stay there for the steps to read in place), the steps' and the scheduler's arenas, and the thread pool.
+// One caller's memory and the policy on the engine: the instruction's arena (its outputs stay there from one
+// call to the next while the instruction is unchanged: an episode's), the prologue's arena (its outputs, the
+// call's context, stay there for the steps to read in place), the steps' and the scheduler's arenas, and the
+// thread pool.
 class EngineSession final : public Denoiser {
  public:
   explicit EngineSession(std::shared_ptr<const EngineModel> model);
@@ -71,13 +77,14 @@ class EngineSession final : public Denoiser {
   const ModelConfig& config() const override { return model_->config(); }
   const NormStats& stats() const override { return model_->bundle().stats(); }
   bool has_interval(double t, double r) const override { return model_->find_interval(t, r).has_value(); }
-  void prologue(const Inputs& inputs, const float* state_normalized) override;
+  // The instruction's plan unless kept (see RunOptions::reuse_instruction), then the prologue's.
+  InstructionUse prologue(const Inputs& inputs, const float* state_normalized, bool reuse_instruction) override;
   void velocity(const float* x, double t, double r, float* u, float* hidden) override;
   void scheduler(const float* hidden, const float* velocity, const float* state_normalized, const Inputs& inputs,
                  float* risk, float* benefit) override;
 
   // The parts, for tests and tools (these allocate): the prologue for `inputs`, then u(x, t, r) on its context.
-  void run_prologue(const CallInputs& inputs);
+  InstructionUse run_prologue(const CallInputs& inputs, bool reuse_instruction = true);
   std::vector<float> velocity(const std::vector<float>& x, double t, double r, std::vector<float>* hidden = nullptr);
   // The teacher's instantaneous velocity v(x, t) (bundles converted with --keep-lora), after its prologue.
   void run_teacher_prologue(const CallInputs& inputs);
@@ -87,11 +94,18 @@ class EngineSession final : public Denoiser {
   std::shared_ptr<const EngineModel> model_;
   ThreadPool pool_;
   Arena context_, work_, scheduler_, teacher_context_;
+  Arena instruction_;
+  std::vector<std::byte> instruction_key_;  // the instruction plan's inputs at its last run
+  bool instruction_valid_ = false;          // instruction_ holds the outputs for instruction_key_
+  bool reuse_instruction_ = true;           // the current call's RunOptions::reuse_instruction
+  std::vector<const void*> prologue_externals_;  // the prologue's external inputs, in the instruction's arena
   std::vector<const void*> externals_;  // the step plans' external inputs, in the prologue's arena
   std::vector<uint8_t> context_mask_;  // text mask + the proprio token, of the current call
   std::unique_ptr<PolicyRunner> runner_;
   Profiler* profiler_ = nullptr;        // the current call's
-  void write_prologue_inputs(const Plan& prologue, std::byte* arena, const Inputs& inputs, const float* state_normalized);
+  const void* prologue_input(const std::string& name, const Inputs& inputs, const float* state_normalized) const;
+  void write_prologue_inputs(const Plan& plan, std::byte* arena, const Inputs& inputs, const float* state_normalized);
+  bool run_instruction(const Inputs& inputs, const float* state_normalized);
 };
 
 }  // namespace wam

@@ -154,8 +154,10 @@ void PolicyRunner::run(const Inputs& in, Outputs& out, const RunOptions& options
   out.deadline_lowered = false;
   const NormStats& stats = model_.stats();
   normalize_state(in.state.data(), stats.state_mean, stats.state_std, state_normalized_.data());
-  model_.prologue(in, state_normalized_.data());
+  const Denoiser::InstructionUse instruction = model_.prologue(in, state_normalized_.data(), o.reuse_instruction);
   out.prologue_ms = ms_since(start);
+  out.instruction_reused = instruction.reused;
+  out.instruction_ms = instruction.ms;
 
   // The preview u(x_1, 1, 0) and x0_hat = x_1 - u_pre (Sec. 4.3); its hidden state feeds the scheduler.
   const float* noise = in.noise.data();

@@ -41,7 +41,10 @@ TensorMap ReferenceRunner::prologue(const CallInputs& in) const {
   return prologue_tensors(input_views(in), state.data());
 }
 
-void ReferenceRunner::prologue(const Inputs& in, const float* state_normalized) { context_ = prologue_tensors(in, state_normalized); }
+Denoiser::InstructionUse ReferenceRunner::prologue(const Inputs& in, const float* state_normalized, bool) {
+  context_ = prologue_tensors(in, state_normalized);
+  return {};
+}
 
 std::vector<float> ReferenceRunner::velocity(const TensorMap& prologue, const std::vector<float>& x, double t, double r,
                                              std::vector<float>* hidden) const {

@@ -31,7 +31,8 @@ class ReferenceRunner final : public Denoiser {
   const ModelConfig& config() const override { return model_.config; }
   const NormStats& stats() const override { return model_.stats; }
   bool has_interval(double, double) const override { return true; }  // (t, r) are inputs of the uncompiled step
-  void prologue(const Inputs& inputs, const float* state_normalized) override;
+  // The builder's whole prologue, every call: the reference has no instruction stage to keep.
+  InstructionUse prologue(const Inputs& inputs, const float* state_normalized, bool reuse_instruction) override;
   void velocity(const float* x, double t, double r, float* u, float* hidden) override;
   void scheduler(const float* hidden, const float* velocity, const float* state_normalized, const Inputs& inputs,
                  float* risk, float* benefit) override;

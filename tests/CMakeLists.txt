@@ -36,13 +36,13 @@ wam_test(graph_test
 wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
 
 wam_test(graph_passes_test
-  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/fusion_test.cpp graph/pipeline_test.cpp
+  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/instruction_split_test.cpp graph/passes/fusion_test.cpp graph/pipeline_test.cpp
   LIBS wam_runtime)
 
 wam_test(memory_plan_test SOURCES graph/passes/memory_plan_test.cpp LIBS wam_graph)
 
 wam_test(runtime_test
-  SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp
+  SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp runtime/instruction_cache_test.cpp
   LIBS wam_runtime)
 
 # `wam bench --plot`'s figure (tools/bench_plot.cpp, compiled in: it is part of the wam executable).

@@ -107,7 +107,8 @@ Command add_bench_command(CLI::App& app) {
     const double step_flops = double(model->step(0).stats().flops);
     std::cout << "isa " << kernels::isa_name(model->isa()) << ", " << a->threads << " threads, " << a->calls << " calls per row after "
               << a->warmup << " warm-up" << (a->pause_s > 0 ? cat(", each after a pause of ", a->pause_s, " s") : std::string())
-              << "; rows interleaved call by call (round-robin, each round's inputs shared by every row, seed = round); weights "
+              << "; rows interleaved call by call (round-robin, each round's inputs shared by every row, seed = round, one "
+                 "instruction for the whole run, as in an episode); weights "
               << (a->mlock ? "locked in memory (--mlock)" : "not locked") << "\n"
               << std::left << std::setw(10) << "policy" << std::setw(9) << "budget" << std::setw(13) << "prologue p50" << std::setw(10)
               << "step p50" << std::setw(10) << "step p99" << std::setw(10) << "call p50" << std::setw(10) << "call p90" << std::setw(10)
@@ -119,6 +120,15 @@ Command add_bench_command(CLI::App& app) {
     const bool any_gate = std::any_of(rows.begin(), rows.end(), [](const Policy& p) { return p.kind == Policy::Kind::gate; });
     std::vector<Samples> samples(rows.size());
     std::vector<json> sequence(rows.size(), json::array());
+    // One instruction for the run, as in an episode: the rows' prologues keep its stage (RunOptions::
+    // reuse_instruction). What that saves is timed once a round: a prologue that recomputes it.
+    TensorMap episode;
+    {
+      TensorMap generated;
+      const CallInputs first = complete_inputs(config, {}, 0, generated);
+      episode = {{"text", first.text}, {"text_mask", first.text_mask}};
+    }
+    std::vector<double> instruction_ms, recomputed_prologue_ms;
     int position = 0;
     const int rounds = a->warmup + a->calls;
     for (int call = 0; call < rounds; ++call) {
@@ -127,7 +137,13 @@ Command add_bench_command(CLI::App& app) {
         std::cerr << "bench: round " << call + 1 << "/" << rounds << (call < a->warmup ? " (warm-up)" : "") << ", " << rows.size()
                   << " rows each\n";
       TensorMap generated;
-      const CallInputs in = complete_inputs(config, {}, uint64_t(call), generated, any_gate);
+      const CallInputs in = complete_inputs(config, episode, uint64_t(call), generated, any_gate);
+      if (model->has_instruction() && call >= a->warmup) {
+        const auto start = std::chrono::steady_clock::now();
+        const Denoiser::InstructionUse use = session.run_prologue(in, /*reuse_instruction=*/false);
+        recomputed_prologue_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count());
+        instruction_ms.push_back(use.ms);
+      }
       for (size_t i = 0; i < rows.size(); ++i) {
         const size_t row = (size_t(call) + i) % rows.size();
         RunOptions options;
@@ -186,10 +202,19 @@ Command add_bench_command(CLI::App& app) {
     for (const auto& p : policy_rows)
       std::cout << p["policy"].get<std::string>() << " budgets " << p["budget_histogram"].dump() << ", scheduler "
                 << 100.0 * p["scheduler_share"].get<double>() << "% of a call\n";
+    json instruction = nullptr;
+    if (!instruction_ms.empty()) {
+      const json stage = percentiles(instruction_ms), recomputed = percentiles(recomputed_prologue_ms);
+      instruction = {{"instruction_ms", stage}, {"prologue_recomputing_ms", recomputed}, {"calls", instruction_ms.size()}};
+      std::cout << "instruction stage: p50 " << stage["p50"].get<double>() << " ms, run once per instruction; a prologue that "
+                << "recomputes it takes p50 " << recomputed["p50"].get<double>() << " ms (the rows above kept it)\n";
+    } else {
+      std::cout << "instruction stage: none (nothing of this bundle's prologue depends on the instruction alone)\n";
+    }
     if (!a->json_file.empty()) {
       json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
                 {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"mlock", a->mlock}, {"interleaved", true}, {"budgets", fixed_rows},
-                {"policies", policy_rows}};
+                {"policies", policy_rows}, {"instruction", instruction}};
       if (profiler) j["profile"] = profiler->summary();
       write_file_atomically(a->json_file, j.dump(2) + "\n");
     }

@@ -103,6 +103,10 @@ json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
   const json& report = m.at("report");
   json plans = {{"prologue", plan_json(model->prologue(), b.prologue())}, {"step", steps}};
   if (model->has_scheduler()) plans["scheduler"] = plan_json(model->scheduler(), b.scheduler());
+  if (model->has_instruction()) {
+    plans["instruction"] = plan_json(model->instruction(), b.instruction());
+    plans["instruction"]["outputs"] = model->instruction().outputs().size();
+  }
   return {{"path", path.string()},
           {"kind", "bundle"},
           {"family", m.at("family")},
@@ -171,6 +175,10 @@ void print_text(const json& j) {
       std::cout << "  " << name << ": " << plan["nodes"] << " nodes, " << plan["flops"] << " FLOP, arena " << plan["arena_bytes"]
                 << " B (lower bound " << plan["lower_bound_bytes"] << ", naive " << plan["naive_bytes"] << ")\n";
     };
+    if (p.contains("instruction"))
+      line("instruction (once per instruction, kept while it is unchanged; " + std::to_string(p["instruction"]["outputs"].get<size_t>()) +
+               " outputs)",
+           p["instruction"]);
     line("prologue", p["prologue"]);
     line("step (" + std::to_string(p["step"].size()) + " intervals, first)", p["step"][0]);
     if (p.contains("scheduler")) line("scheduler", p["scheduler"]);

@@ -113,7 +113,8 @@ Command add_run_command(CLI::App& app) {
                           {"requested_budget", r.requested_budget}, {"deadline_lowered", r.deadline_lowered},
                           {"evaluations", r.evaluations}, {"executor", executor}, {"teacher", a->teacher},
                           {"risk", result.risk.to_f32()}, {"load_ms", load_ms}, {"call_ms", call_ms},
-                          {"prologue_ms", r.prologue_ms}, {"scheduler_ms", r.scheduler_ms}, {"step_ms", r.step_ms}};
+                          {"prologue_ms", r.prologue_ms}, {"instruction_ms", r.instruction_ms}, {"scheduler_ms", r.scheduler_ms},
+                          {"step_ms", r.step_ms}};
       for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
       if (profiler) j["profile"] = profiler->summary();
       std::cout << j.dump(2) << "\n";

@@ -187,6 +187,7 @@ ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& optio
   build_prologue(graphs.prologue, config, options.lora);
   build_step(graphs.step, config, options);
   if (config.has_scheduler) build_scheduler(graphs.scheduler, config);  // else it stays empty
+  graphs.instruction_inputs = {"text"};  // the T5 embeddings; the mask reaches only the attentions
   return graphs;
 }
 

@@ -19,6 +19,9 @@ struct ModelGraphs {
   Graph prologue{"prologue"};
   Graph step{"step"};
   Graph scheduler{"scheduler"};  // empty (no nodes) for a config without a scheduler
+  // The prologue inputs that stay the same through an episode (the instruction): what depends on them alone
+  // is computed once per instruction (graph/passes/instruction_split.h).
+  std::vector<std::string> instruction_inputs;
 };
 
 ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options);

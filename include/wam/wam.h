@@ -116,6 +116,8 @@ typedef struct wam_outputs {
   int deadline_lowered;  /* 1: budget < requested_budget because of deadline_ms */
   int evaluations;       /* denoiser evaluations made */
   double prologue_ms, scheduler_ms, call_ms;
+  int instruction_reused;  /* 1: the instruction's stage was kept from this session's previous call (same text) */
+  double instruction_ms;   /* the part of prologue_ms spent computing the instruction's stage (0 if kept) */
 } wam_outputs;
 
 /* A zero-initialized struct (or a NULL pointer) is the defaults: the model's default policy (adaptive, or
@@ -124,6 +126,8 @@ typedef struct wam_run_options {
   const char* policy;    /* NULL or "default" = the model's (wam_model_info.default_policy), "adaptive", "fixed:K" or "gate" */
   double deadline_ms;    /* > 0: run only budgets whose latency measured on this machine fits */
   int allow_nonfinite;   /* nonzero: skip the NaN / Inf / overflow checks of inputs and the action */
+  int recompute_instruction;  /* nonzero: recompute the instruction's stage even if the text is the previous call's
+                                 (outputs are bitwise equal either way; docs/fastwam.md) */
 } wam_run_options;
 
 /* One policy call. Checks in this order, stopping at the first failure: NULL pointers and the options

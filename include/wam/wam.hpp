@@ -67,6 +67,10 @@ struct RunOptions {
   double deadline_ms = 0;          // > 0: run only budgets whose latency measured on this machine fits
   bool allow_nonfinite = false;    // skip the NaN / Inf / overflow checks of inputs and outputs
   Profiler* profiler = nullptr;    // the tools' profiler (engine/profiler.h); null = off
+  // Keep what depends on the instruction alone (its embedding MLPs and every layer's cross-attention K/V of
+  // its rows) from the session's previous call while the instruction's embeddings are the same, bit for bit.
+  // Outputs are bitwise equal either way; false recomputes them every call.
+  bool reuse_instruction = true;
 };
 
 struct Inputs {
@@ -94,6 +98,8 @@ struct Outputs {
   int evaluations = 0;             // denoiser evaluations made (K for adaptive / fixed; 1 + N for gate with N > 1)
   Policy policy;                   // the policy the call ran (model_default resolved to the model's own)
   double prologue_ms = 0, scheduler_ms = 0, call_ms = 0;
+  bool instruction_reused = false;  // the instruction's stage was kept from the session's previous call
+  double instruction_ms = 0;        // the part of prologue_ms spent on the instruction's stage (0 if reused)
   std::vector<double> step_ms;     // one per evaluation, the preview first (its capacity is reused)
 };
 

@@ -51,9 +51,19 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
 
   const TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
                             {"state", Tensor::from_f32({config.proprio_dim}, normalize_state(f.inputs.state.to_f32(), f.model->stats.state_mean, f.model->stats.state_std))}};
-  auto prologue = Plan::build(m.prologue, weights, options);
-  const TensorMap context = run_plan(*prologue, pro_in, arena, pool);
-  const TensorMap context_ref = run_reference(m.prologue, resolved, pro_in);
+  // The instruction's plan first; the prologue reads its outputs in place (the reference's, so that each plan
+  // is compared on the same inputs).
+  ASSERT_FALSE(m.instruction.nodes().empty());
+  auto instruction = Plan::build(m.instruction, weights, options);
+  const TensorMap instruction_out = run_plan(*instruction, pro_in, arena, pool);
+  const TensorMap instruction_ref = run_reference(m.instruction, resolved, pro_in);
+  for (const auto& [name, t] : instruction_ref) EXPECT_TRUE(all_close(instruction_out.at(name), t, atol, rtol)) << name;
+  TensorMap pro_in_split = pro_in;
+  PlanOptions pro_options = options;
+  for (const auto& [name, t] : instruction_ref) pro_in_split[name] = t, pro_options.external_inputs.push_back(name);
+  auto prologue = Plan::build(m.prologue, weights, pro_options);
+  const TensorMap context = run_plan(*prologue, pro_in_split, arena, pool);
+  const TensorMap context_ref = run_reference(m.prologue, resolved, pro_in_split);
   for (const auto& [name, t] : context_ref) EXPECT_TRUE(all_close(context.at(name), t, atol, rtol)) << name;
   // The planner's target on the real plans: arena <= 1.05 x the largest simultaneously-live total. The tiny
   // preset's buffers are a few hundred bytes, where 64-byte alignment alone costs more than 5%: bounds only.
@@ -63,6 +73,7 @@ TEST_P(PlanTest, EveryPlanMatchesTheReferenceExecutor) {
            double(p.stats().arena_bytes) <= target * double(p.stats().lower_bound_bytes);
   };
   EXPECT_TRUE(planned_well(*prologue));
+  EXPECT_TRUE(planned_well(*instruction));
 
   TensorMap step_in = context_ref;
   step_in["x"] = f.inputs.noise;
@@ -99,14 +110,17 @@ TEST(PlanDeterminism, Fp32ResultsAreIdenticalForAnyThreadCount) {
   const TensorMap resolved = m.resolve_weights();
   WeightStorePacked weights(resolved, DType::F32);
   TensorMap in = f.prologue;
-  const TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
-                            {"state", Tensor::zeros(DType::F32, {f.model->config.proprio_dim})}};
+  TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
+                      {"state", Tensor::zeros(DType::F32, {f.model->config.proprio_dim})}};
   std::vector<float> first;
   for (int threads : {1, 2, 3}) {
     ThreadPool pool(threads);
     Arena arena;
     const PlanOptions options{DType::F32, kernels::best_isa(), threads, {}};
-    TensorMap step_in = run_plan(*Plan::build(m.prologue, weights, options), pro_in, arena, pool);
+    PlanOptions pro_options = options;  // the prologue reads the instruction plan's outputs in place
+    for (const auto& [name, t] : run_plan(*Plan::build(m.instruction, weights, options), pro_in, arena, pool))
+      pro_in[name] = t, pro_options.external_inputs.push_back(name);
+    TensorMap step_in = run_plan(*Plan::build(m.prologue, weights, pro_options), pro_in, arena, pool);
     step_in["x"] = f.inputs.noise;
     step_in["context_mask"] = f.prologue.at("context_mask");
     const std::vector<float> u = run_plan(*Plan::build(m.steps[0], weights, options), step_in, arena, pool).at("velocity").to_f32();

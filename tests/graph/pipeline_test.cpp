@@ -23,6 +23,9 @@ TEST_P(PipelineTest, CompiledStepMatchesTheReferenceAtEveryInterval) {
 
   TensorMap pro_in = {{"text", f.inputs.text}, {"context_mask", f.prologue.at("context_mask")}, {"obs_latent", f.inputs.obs_latent},
                       {"state", Tensor::from_f32({c.proprio_dim}, normalize_state(f.inputs.state.to_f32(), f.model->stats.state_mean, f.model->stats.state_std))}};
+  // The instruction's graph first, its outputs the prologue's inputs (as a session runs them).
+  ASSERT_FALSE(m.instruction.nodes().empty());
+  for (const auto& [name, t] : run_reference(m.instruction, weights, pro_in)) pro_in[name] = t;
   const TensorMap context = run_reference(m.prologue, weights, pro_in);
   const ReferenceRunner reference(*f.model);
   for (size_t i = 0; i < m.intervals.size(); ++i) {

@@ -196,7 +196,7 @@ TEST_F(BundleDamage, GraphsMustHaveTheInterfaceTheirConfigImplies) {
   // A session sizes its buffers by the manifest's config and copies them into slots the graphs size: a
   // config that says 9 text tokens over graphs of 8 wrote the 10-byte context mask into a 9-byte slot.
   const fs::path text = hostile("text.wamb", [](json& m) { m["config"]["context"]["text_len"] = 9; });
-  EXPECT_TRUE(throws_with([&] { load(text); }, {"graph 'prologue': ", "input 'text' is F32[8, 32], this config needs F32[9, 32]"}));
+  EXPECT_TRUE(throws_with([&] { load(text); }, {"graph 'instruction': ", "input 'text' is F32[8, 32], this config needs F32[9, 32]"}));
   const fs::path unknown = hostile("unknown.wamb", [](json& m) {
     for (json& v : m["graphs"]["scheduler"]["values"])
       if (!v.is_null() && v["name"] == "state") v["name"] = "stat";

@@ -66,8 +66,9 @@ TEST_F(BundleTest, IsValidSafetensorsWithTheManifestInItsMetadata) {
   convert_export(dir_ / "export", dir_ / "m.wamb", {});
   const SafetensorsFile file = SafetensorsFile::open(dir_ / "m.wamb");
   EXPECT_EQ(file.metadata().at("wam.format"), "anystep-wam-bundle");
-  EXPECT_EQ(file.metadata().at("wam.format_version"), "1");
+  EXPECT_EQ(file.metadata().at("wam.format_version"), "2");
   const auto manifest = nlohmann::json::parse(file.metadata().at("wam.manifest"));
+  EXPECT_TRUE(manifest.at("graphs").contains("instruction"));
   EXPECT_EQ(manifest.at("intervals").size(), 55u);
   EXPECT_EQ(manifest.at("graphs").at("step_constants").size(), 55u);
   for (const auto& entry : std::filesystem::directory_iterator(dir_.path()))
@@ -103,9 +104,10 @@ void rewrite_metadata(const std::filesystem::path& path, const std::string& key,
 
 TEST_F(BundleTest, LoadRejectsAnotherFormatVersionAModifiedManifestAndATruncatedFile) {
   convert_export(dir_ / "export", dir_ / "m.wamb", {});
-  std::filesystem::copy_file(dir_ / "m.wamb", dir_ / "v2.wamb");
-  rewrite_metadata(dir_ / "v2.wamb", "wam.format_version", "2");
-  EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "v2.wamb"); }), HasSubstr("bundle format version 2, this engine reads version 1"));
+  std::filesystem::copy_file(dir_ / "m.wamb", dir_ / "v1.wamb");
+  rewrite_metadata(dir_ / "v1.wamb", "wam.format_version", "1");  // before the instruction's graph was split out
+  EXPECT_THAT(error_of([&] { Bundle::open(dir_ / "v1.wamb"); }),
+              HasSubstr("bundle format version 1, this engine reads version 2; convert the export again"));
 
   std::filesystem::copy_file(dir_ / "m.wamb", dir_ / "edit.wamb");
   std::string manifest = SafetensorsFile::open(dir_ / "edit.wamb").metadata().at("wam.manifest");

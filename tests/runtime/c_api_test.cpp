@@ -204,7 +204,7 @@ TEST_F(CApiTest, WrongCountsAreShapeErrorsNamingTheTensor) {
   }
   // The gate policy without frames is a missing buffer too.
   Call call(info_, 1);
-  wam_run_options gate{"gate", 0, 0};
+  wam_run_options gate{"gate", 0, 0, 0};
   expect_failure(call, &gate, WAM_ERROR_SHAPE, {"frames"});
 }
 
@@ -221,7 +221,7 @@ TEST_F(CApiTest, NonFiniteInputIsAValueErrorUnlessAllowed) {
   call.in.noise_count += 1;
   call.obs_latent[3] = 0;
   call.noise[0] = NAN;
-  wam_run_options allow{"fixed:2", 0, 1};
+  wam_run_options allow{"fixed:2", 0, 1, 0};
   EXPECT_EQ(wam_session_run(session_, &call.in, &call.out, &allow), WAM_OK) << wam_last_error();
   EXPECT_TRUE(std::isnan(call.action[0]));
   // Without the allowance the same call fails on its input before running.
@@ -232,15 +232,15 @@ TEST_F(CApiTest, NonFiniteInputIsAValueErrorUnlessAllowed) {
 TEST_F(CApiTest, BadOptionsAreInvalidArguments) {
   Call call(info_, 3);
   for (const char* policy : {"fastest", "fixed:0", "fixed:x", "Adaptive", ""}) {
-    wam_run_options o{policy, 0, 0};
+    wam_run_options o{policy, 0, 0, 0};
     SCOPED_TRACE(policy);
     expect_failure(call, &o, WAM_ERROR_INVALID_ARGUMENT, {cat("'", policy, "'")});
   }
-  wam_run_options deadline{"adaptive", -1, 0};
+  wam_run_options deadline{"adaptive", -1, 0, 0};
   expect_failure(call, &deadline, WAM_ERROR_INVALID_ARGUMENT, {"deadline_ms"});
   deadline.deadline_ms = NAN;
   expect_failure(call, &deadline, WAM_ERROR_INVALID_ARGUMENT, {"deadline_ms"});
-  wam_run_options uncompiled{"fixed:11", 0, 0};  // a valid policy this model cannot run
+  wam_run_options uncompiled{"fixed:11", 0, 0, 0};  // a valid policy this model cannot run
   expect_failure(call, &uncompiled, WAM_ERROR_INVALID_ARGUMENT, {"fixed:11", "not one this model can run"});
 }
 
@@ -284,7 +284,7 @@ TEST_F(CApiTest, ASuccessfulRunEqualsTheCppApiBitForBit) {
     SCOPED_TRACE(policy);
     Call call(info_, 7), want(info_, 7);
     if (std::string(policy) == "gate") call.with_frames(24, 32), want.with_frames(24, 32);
-    const wam_run_options options{policy, 0, 0};
+    const wam_run_options options{policy, 0, 0, 0};
     ASSERT_EQ(wam_session_run(session_, &call.in, &call.out, &options), WAM_OK) << wam_last_error();
 
     Outputs o;
@@ -305,7 +305,21 @@ TEST_F(CApiTest, ASuccessfulRunEqualsTheCppApiBitForBit) {
     EXPECT_EQ(call.out.deadline_lowered, 0);
     EXPECT_GT(call.out.call_ms, 0);
     EXPECT_GE(call.out.call_ms, call.out.prologue_ms);
+    // Every call has seed 7's instruction: the sessions compute its stage on their first call only.
+    EXPECT_EQ(call.out.instruction_reused, std::string(policy) != "fixed:1");
+    EXPECT_EQ(call.out.instruction_reused, int(o.instruction_reused));
+    EXPECT_EQ(call.out.instruction_ms > 0, !call.out.instruction_reused);
+    EXPECT_GE(call.out.prologue_ms, call.out.instruction_ms);
   }
+  // recompute_instruction: computed again, the same bits.
+  Call again(info_, 7), first(info_, 7);
+  const wam_run_options keep{"fixed:4", 0, 0, 0}, recompute{"fixed:4", 0, 0, 1};
+  ASSERT_EQ(wam_session_run(session_, &first.in, &first.out, &keep), WAM_OK) << wam_last_error();
+  ASSERT_EQ(wam_session_run(session_, &again.in, &again.out, &recompute), WAM_OK) << wam_last_error();
+  EXPECT_EQ(first.out.instruction_reused, 1);
+  EXPECT_EQ(again.out.instruction_reused, 0);
+  EXPECT_GT(again.out.instruction_ms, 0);
+  EXPECT_TRUE(same_bits(first.action, again.action));
 }
 
 TEST_F(CApiTest, TheLastErrorIsPerThreadAndKeptBySuccessfulCalls) {
@@ -327,7 +341,7 @@ TEST_F(CApiTest, TheLastErrorIsPerThreadAndKeptBySuccessfulCalls) {
 
 TEST_F(CApiTest, OneModelServesSessionsOnSeveralThreadsAndOutlivesItsHandle) {
   Call want(info_, 9);
-  const wam_run_options options{"fixed:3", 0, 0};
+  const wam_run_options options{"fixed:3", 0, 0, 0};
   ASSERT_EQ(wam_session_run(session_, &want.in, &want.out, &options), WAM_OK) << wam_last_error();
   std::vector<std::unique_ptr<Call>> calls;
   std::vector<wam_session*> sessions(3, nullptr);
@@ -360,7 +374,7 @@ TEST_F(CApiTest, RunsAfterTheFirstAllocateNothing) {
   Call call(info_, 6);
   for (const char* policy : {"fixed:4", "adaptive"}) {
     SCOPED_TRACE(policy);
-    const wam_run_options options{policy, 0, 0};
+    const wam_run_options options{policy, 0, 0, 0};
     wam_session* fresh = nullptr;
     ASSERT_EQ(wam_session_create(model_, &fresh), WAM_OK) << wam_last_error();
     int64_t before = testing::allocation_count();
@@ -435,7 +449,7 @@ TEST_F(CApiTest, LockWeightsLocksTheBundleOrSaysWhichLimitRefusedIt) {
   wam_session* session = nullptr;
   ASSERT_EQ(wam_session_create(locked, &session), WAM_OK) << wam_last_error();
   Call call(info_, 12), want(info_, 12);
-  const wam_run_options run{"fixed:2", 0, 0};
+  const wam_run_options run{"fixed:2", 0, 0, 0};
   ASSERT_EQ(wam_session_run(session, &call.in, &call.out, &run), WAM_OK) << wam_last_error();
   ASSERT_EQ(wam_session_run(session_, &want.in, &want.out, &run), WAM_OK) << wam_last_error();
   EXPECT_TRUE(same_bits(call.action, want.action));

@@ -101,7 +101,10 @@ class FakeDenoiser final : public Denoiser {
   const ModelConfig& config() const override { return config_; }
   const NormStats& stats() const override { return stats_; }
   bool has_interval(double t, double r) const override { return !missing || !missing(t, r); }
-  void prologue(const Inputs&, const float*) override { ++prologues; }
+  InstructionUse prologue(const Inputs&, const float*, bool) override {
+    ++prologues;
+    return {};
+  }
   void velocity(const float* x, double t, double r, float* out, float* hidden) override {
     calls.push_back({std::vector<float>(x, x + 6), t, r});
     const std::vector<float> v = u(calls.back().x, t, r);

@@ -390,7 +390,8 @@ TEST_F(Cli, RunTraceWritesAChromeTraceOfTheCall) {
   int calls = 0, steps = 0;
   for (const auto& e : t["traceEvents"]) calls += e.value("cat", "") == "call", steps += e.value("cat", "") == "step";
   EXPECT_EQ(calls, 1);
-  EXPECT_EQ(steps, 3);  // the prologue and two evaluations
+  EXPECT_EQ(steps, 4);  // the instruction's stage (a new session's first call), the prologue and two evaluations
+  EXPECT_EQ(nlohmann::json::parse(r.out)["profile"]["steps"]["instruction"]["count"], 1);
   EXPECT_TRUE(fails_with({"run", model().string(), "-o", (tmp / "p.safetensors").string(), "--trace", trace.string()}, {"--trace", "export directory"}));
 }
 
