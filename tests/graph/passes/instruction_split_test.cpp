@@ -18,6 +18,24 @@ bool bitwise_equal(const Tensor& a, const Tensor& b) {
   return a.dtype() == b.dtype() && a.shape() == b.shape() && std::memcmp(a.data(), b.data(), a.nbytes()) == 0;
 }
 
+// The instruction graph, then the prologue on its outputs, compute `whole` (the unsplit prologue's outputs) bit
+// for bit.
+void expect_split_computes(const Graph& instruction, const Graph& prologue, const TensorMap& weights, const TensorMap& in,
+                           const TensorMap& whole) {
+  TensorMap rest_in = in;
+  for (const auto& [name, t] : run_reference(instruction, weights, in)) rest_in[name] = t;
+  const TensorMap split = run_reference(prologue, weights, rest_in);
+  ASSERT_EQ(split.size(), whole.size());
+  for (const auto& [name, t] : whole) EXPECT_TRUE(bitwise_equal(split.at(name), t)) << name;
+}
+
+// Inputs text [3, 4] (the instruction) and other [1, 4], and their row concatenation.
+ValueId mixed_concat(Graph& g) {
+  const ValueId text = g.add_input("text", DType::F32, {3, 4});
+  const ValueId other = g.add_input("other", DType::F32, {1, 4});
+  return g.add_node(Op::Concat, "both", {text, other}, Attrs().set("axis", 0.0));
+}
+
 // The prologue as the compiler has it when the split runs: LoRA fused, the step's call-invariant work hoisted,
 // folded.
 struct SplitFixture : testing::PassFixture {
@@ -64,12 +82,7 @@ TEST(InstructionSplit, MovesTheTextPathOutOfThePrologueExactly) {
 
     // The two graphs compute what the whole prologue did, bit for bit: every row of a row-local op is
     // computed as before, and concatenation copies.
-    const TensorMap first = run_reference(instruction, weights, f.pro_in);
-    TensorMap rest_in = f.pro_in;
-    for (const auto& [name, t] : first) rest_in[name] = t;
-    const TensorMap split = run_reference(prologue, weights, rest_in);
-    ASSERT_EQ(split.size(), whole.size());
-    for (const auto& [name, t] : whole) EXPECT_TRUE(bitwise_equal(split.at(name), t)) << name;
+    expect_split_computes(instruction, prologue, weights, f.pro_in, whole);
   }
 }
 
@@ -85,19 +98,15 @@ TEST(InstructionSplit, SplitsLoraSidePathsKeptBesideTheirProjections) {
   bool side_path = false;
   for (ValueId id : instruction.weights()) side_path = side_path || instruction.value(id).name.find(".lora_A") != std::string::npos;
   EXPECT_TRUE(side_path);
-  TensorMap rest_in = f.pro_in;
-  for (const auto& [name, t] : run_reference(instruction, weights, f.pro_in)) rest_in[name] = t;
-  const TensorMap split = run_reference(prologue, weights, rest_in);
-  for (const auto& [name, t] : whole) EXPECT_TRUE(bitwise_equal(split.at(name), t)) << name;
+  expect_split_computes(instruction, prologue, weights, f.pro_in, whole);
 }
 
 // [instruction rows ; other rows] -> Linear -> GeluTanh -> + bias row -> out: the ops move inside the concat,
 // and the instruction graph computes their instruction rows.
 TEST(InstructionSplit, DistributesRowLocalOpsOverAMixedConcat) {
   Graph g("prologue");
-  const ValueId text = g.add_input("text", DType::F32, {3, 4});
-  const ValueId other = g.add_input("other", DType::F32, {1, 4});
-  const ValueId both = g.add_node(Op::Concat, "both", {text, other}, Attrs().set("axis", 0.0));
+  const ValueId both = mixed_concat(g);
+  const ValueId other = g.find("other");
   const ValueId lin = g.add_node(Op::Linear, "lin", {both, g.add_weight("w", {5, 4}), g.add_weight("b", {5})});
   const ValueId act = g.add_node(Op::GeluTanh, "act", {lin});
   const ValueId shifted = g.add_node(Op::Add, "shifted", {act, g.add_weight("row", {5})});
@@ -123,19 +132,14 @@ TEST(InstructionSplit, DistributesRowLocalOpsOverAMixedConcat) {
   EXPECT_EQ(count_ops(prologue, Op::Concat), 2) << "the output's concat, and the untouched one";
   ASSERT_EQ(instruction.outputs().size(), 1u);
 
-  TensorMap rest_in = in;
-  for (const auto& [name, t] : run_reference(instruction, weights, in)) rest_in[name] = t;
-  const TensorMap split = run_reference(prologue, weights, rest_in);
-  for (const auto& [name, t] : whole) EXPECT_TRUE(bitwise_equal(split.at(name), t)) << name;
+  expect_split_computes(instruction, prologue, weights, in, whole);
 }
 
 // An op that mixes rows (here a reduction over them) keeps the concat: nothing of it depends on the
 // instruction alone, and nothing moves.
 TEST(InstructionSplit, LeavesWhatMixesRowsInThePrologue) {
   Graph g("prologue");
-  const ValueId text = g.add_input("text", DType::F32, {3, 4});
-  const ValueId other = g.add_input("other", DType::F32, {1, 4});
-  const ValueId both = g.add_node(Op::Concat, "both", {text, other}, Attrs().set("axis", 0.0));
+  const ValueId both = mixed_concat(g);
   g.add_output("mean", g.add_node(Op::ReduceMean, "mean", {both}, Attrs().set("axis", 0.0)));
   PassContext ctx;
   TensorMap weights;
