@@ -57,7 +57,7 @@ Tensor Tensor::from_f32(Shape shape, const std::vector<float>& values) {
   Tensor t = zeros(DType::F32, std::move(shape));
   if (static_cast<size_t>(t.numel()) != values.size())
     fail("tensor of shape ", shape_str(t.shape_), " given ", values.size(), " values");
-  std::memcpy(t.mutable_data(), values.data(), values.size() * sizeof(float));
+  if (!values.empty()) std::memcpy(t.mutable_data(), values.data(), values.size() * sizeof(float));  // an empty vector's data() may be null
   return t;
 }
 
