@@ -132,9 +132,9 @@ void EngineSession::write_prologue_inputs(const Plan& p, std::byte* arena, const
 // Runs the instruction's plan unless its inputs equal, byte for byte, those of its last run in this session
 // (and reuse is allowed): then its arena still holds exactly the outputs this call would compute. Returns
 // whether it was kept.
-bool EngineSession::run_instruction(const Inputs& in, const float* state_normalized) {
+bool EngineSession::run_instruction(const Inputs& in, const float* state_normalized, bool reuse) {
   const Plan& p = model_->instruction();
-  bool same = instruction_valid_ && reuse_instruction_;
+  bool same = instruction_valid_ && reuse;
   size_t at = 0;
   for (const auto& [name, slot] : p.inputs()) {
     same = same && std::memcmp(instruction_key_.data() + at, prologue_input(name, in, state_normalized), slot.bytes()) == 0;
@@ -161,9 +161,8 @@ Denoiser::InstructionUse EngineSession::prologue(const Inputs& in, const float* 
   // The steps read the mask too, but the prologue's planner may reuse its input slot: keep a copy.
   fill_context_mask(in, model_->config().text_len, true, context_mask_.data());
   if (model_->has_instruction()) {
-    reuse_instruction_ = reuse_instruction;
     const auto start = std::chrono::steady_clock::now();
-    use.reused = run_instruction(in, state_normalized);
+    use.reused = run_instruction(in, state_normalized, reuse_instruction);
     if (!use.reused) use.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   }
   write_prologue_inputs(p, context_.data(), in, state_normalized);

@@ -97,7 +97,6 @@ class EngineSession final : public Denoiser {
   Arena instruction_;
   std::vector<std::byte> instruction_key_;  // the instruction plan's inputs at its last run
   bool instruction_valid_ = false;          // instruction_ holds the outputs for instruction_key_
-  bool reuse_instruction_ = true;           // the current call's RunOptions::reuse_instruction
   std::vector<const void*> prologue_externals_;  // the prologue's external inputs, in the instruction's arena
   std::vector<const void*> externals_;  // the step plans' external inputs, in the prologue's arena
   std::vector<uint8_t> context_mask_;  // text mask + the proprio token, of the current call
@@ -105,7 +104,7 @@ class EngineSession final : public Denoiser {
   Profiler* profiler_ = nullptr;        // the current call's
   const void* prologue_input(const std::string& name, const Inputs& inputs, const float* state_normalized) const;
   void write_prologue_inputs(const Plan& plan, std::byte* arena, const Inputs& inputs, const float* state_normalized);
-  bool run_instruction(const Inputs& inputs, const float* state_normalized);
+  bool run_instruction(const Inputs& inputs, const float* state_normalized, bool reuse);
 };
 
 }  // namespace wam

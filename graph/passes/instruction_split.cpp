@@ -97,7 +97,7 @@ int distributable_input(const Graph& g, const Node& node, const std::vector<Valu
         // The other operand broadcasts along the rows (fewer dimensions, or one row), and the result has the
         // concat's shape.
         const bool broadcast = other.size() < mine.size() || (other.size() == mine.size() && other[0] == 1);
-        if (row_concat(in[size_t(i)]) && broadcast && std::max(mine.size(), other.size()) == mine.size()) {
+        if (row_concat(in[size_t(i)]) && broadcast) {
           bool same = true;
           for (size_t d = 0; d < other.size(); ++d) same = same && (other[other.size() - 1 - d] == 1 || other[other.size() - 1 - d] == mine[mine.size() - 1 - d]);
           if (same) return i;
