@@ -20,6 +20,10 @@ int64_t node_flops(const Graph& g, const Node& n) {
       const Shape& w = g.value(n.inputs[1]).shape;
       return 2 * (numel(out.shape) / w[0]) * w[0] * (numel(w) / w[0]);
     }
+    case Op::Conv2d: {  // every output element: one multiply-add per weight of its filter (padding included)
+      const Shape& w = g.value(n.inputs[1]).shape;
+      return 2 * numel(out.shape) * (numel(w) / w[0]);
+    }
     case Op::Attention: {
       const int64_t tq = g.value(n.inputs[0]).shape[0], tk = g.value(n.inputs[1]).shape[0];
       return 4 * tq * tk * g.value(n.inputs[0]).shape[1];
@@ -344,7 +348,7 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     s.name = n.name;
     s.flops = node_flops(g, n);
     s.attrs = n.attrs;
-    const bool gemm = n.op == Op::Linear || n.op == Op::LinearGeluTanh || n.op == Op::LinearGatedResidual;
+    const bool gemm = gemm_op(n.op);
     for (size_t j = 0; j < n.inputs.size(); ++j) {
       const bool part = !joint[i].empty() && (j == 1 || j == 2);
       const Node* concat = part ? &nodes[size_t(joint[i][j - 1])] : nullptr;
@@ -369,6 +373,10 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
       s.m = numel(g.value(n.inputs[0]).shape) / s.k;
       plan->scratch_floats_ =
           std::max(plan->scratch_floats_, kernels::gemm_scratch_bytes(s.m, s.k, s.n) / sizeof(float));
+      if (n.op == Op::Conv2d) {
+        s.m = numel(g.value(n.output).shape) / s.n;  // output pixels
+        plan->scratch_floats_ = std::max(plan->scratch_floats_, (kernels::conv2d_scratch_bytes(w.shape[1], w.shape[2], w.shape[3], s.n) + 3) / sizeof(float));
+      }
     }
     if (n.op == Op::Add || n.op == Op::Sub || n.op == Op::Mul) {
       s.stride_a = broadcast_strides(g.value(n.inputs[0]).shape, s.out.shape);
@@ -443,6 +451,67 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         });
         break;
       }
+      case Op::Conv2d: {
+        kernels::Conv2dArgs c;
+        const Shape& x = s.in[0].shape;
+        c.h = x[0], c.w = x[1], c.ci = x[2];
+        c.ho = s.out.shape[0], c.wo = s.out.shape[1], c.co = s.n;
+        c.kh = s.in[1].shape[1], c.kw = s.in[1].shape[2];
+        c.stride = int64_t(s.attrs.scalar("stride"));
+        c.pad_top = s.attrs.list("pad")[0], c.pad_left = s.attrs.list("pad")[1];
+        c.x = read(arena, s.in[0]);
+        c.weight = s.packed->data();
+        c.bias = s.in.size() == 3 ? read(arena, s.in[2]) : nullptr;
+        c.y = y;
+        auto gemm = s.packed->dtype() == DType::BF16 ? kt.bf16_gemm : kt.f32_gemm;
+        // Split by strips of output pixels: each thread gathers and multiplies its own.
+        parallel(pool, profiler, s, name_, s.m, kernels::kConvStrip, [&](int64_t begin, int64_t end, int thread) {
+          kernels::Conv2dArgs part = c;
+          part.m_begin = begin, part.m_end = end;
+          part.scratch = scratch + size_t(thread) * scratch_floats_;
+          part.scratch_bytes = scratch_floats_ * sizeof(float);
+          kernels::conv2d(part, gemm);
+        });
+        break;
+      }
+      case Op::AvgPool2d: {
+        const int64_t k = int64_t(s.attrs.scalar("kernel"));
+        const int64_t W = s.in[0].shape[1], C = s.in[0].shape[2], Ho = s.out.shape[0], Wo = s.out.shape[1];
+        const float* x = read(arena, s.in[0]);
+        const float inv = 1.0f / float(k * k);
+        for (int64_t oy = 0; oy < Ho; ++oy)
+          for (int64_t ox = 0; ox < Wo; ++ox) {
+            float* out = y + (oy * Wo + ox) * C;
+            std::fill(out, out + C, 0.0f);
+            for (int64_t dy = 0; dy < k; ++dy)
+              for (int64_t dx = 0; dx < k; ++dx) {
+                const float* in = x + ((oy * k + dy) * W + ox * k + dx) * C;
+                for (int64_t c = 0; c < C; ++c) out[c] += in[c];
+              }
+            for (int64_t c = 0; c < C; ++c) out[c] *= inv;
+          }
+        break;
+      }
+      case Op::Transpose: {
+        const auto& perm = s.attrs.list("perm");
+        const Shape& in = s.in[0].shape;
+        const size_t rank = in.size();
+        if (rank > 8) fail("plan ", name_, ": Transpose beyond rank 8");
+        std::array<int64_t, 8> in_strides{}, index{};
+        in_strides[rank - 1] = 1;
+        for (size_t d = rank - 1; d-- > 0;) in_strides[d] = in_strides[d + 1] * in[d + 1];
+        const float* x = read(arena, s.in[0]);
+        for (int64_t flat = 0; flat < count; ++flat) {
+          int64_t source = 0;
+          for (size_t d = 0; d < rank; ++d) source += index[d] * in_strides[size_t(perm[d])];
+          y[flat] = x[source];
+          for (size_t d = rank; d-- > 0;) {
+            if (++index[d] < s.out.shape[d]) break;
+            index[d] = 0;
+          }
+        }
+        break;
+      }
       case Op::Attention: {
         kernels::AttentionArgs a;
         a.tq = s.in[0].shape[0], a.tk = s.in[1].shape[0] + (s.tail.empty() ? 0 : s.tail[0].shape[0]);
@@ -456,9 +525,24 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         }
         a.scale = float(1.0 / std::sqrt(double(a.head_dim)));
         a.out = y;
-        parallel(pool, profiler, s, name_, a.heads, 1, [&](int64_t begin, int64_t end, int thread) {
+        if (a.heads >= pool.threads()) {
+          parallel(pool, profiler, s, name_, a.heads, 1, [&](int64_t begin, int64_t end, int thread) {
+            kernels::AttentionArgs part = a;
+            part.head_begin = begin, part.head_end = end;
+            part.scratch = scratch + size_t(thread) * scratch_floats_;
+            kt.attention(part);
+          });
+          break;
+        }
+        // Fewer heads than threads (the VAE encoder's one head over all its pixels): split the queries, which
+        // are independent, in chunks of 16 rows.
+        parallel(pool, profiler, s, name_, a.tq, 16, [&](int64_t begin, int64_t end, int thread) {
           kernels::AttentionArgs part = a;
-          part.head_begin = begin, part.head_end = end;
+          part.tq = end - begin;
+          part.q += begin * a.ldq;
+          part.out += begin * a.ldo;
+          if (part.mask && part.mask_per_query) part.mask += begin * a.tk;
+          part.head_begin = 0, part.head_end = a.heads;
           part.scratch = scratch + size_t(thread) * scratch_floats_;
           kt.attention(part);
         });

@@ -309,6 +309,68 @@ class Interpreter {
         }
         break;
       }
+      case Op::Conv2d: {
+        const Buffer& x = in(n, 0);
+        const Buffer& w = in(n, 1);
+        const Buffer* b = n.inputs.size() == 3 ? &in(n, 2) : nullptr;
+        Buffer& y = out(n);
+        const int64_t H = x.shape[0], W = x.shape[1], Ci = x.shape[2];
+        const int64_t Co = w.shape[0], kh = w.shape[1], kw = w.shape[2];
+        const int64_t Ho = y.shape[0], Wo = y.shape[1];
+        const int64_t stride = static_cast<int64_t>(a.scalar("stride"));
+        const auto& pad = a.list("pad");
+        for (int64_t oy = 0; oy < Ho; ++oy)
+          for (int64_t ox = 0; ox < Wo; ++ox)
+            for (int64_t o = 0; o < Co; ++o) {
+              double acc = b ? double(b->f[o]) : 0.0;
+              for (int64_t dy = 0; dy < kh; ++dy) {
+                const int64_t iy = oy * stride - pad[0] + dy;
+                if (iy < 0 || iy >= H) continue;  // zero padding
+                for (int64_t dx = 0; dx < kw; ++dx) {
+                  const int64_t ix = ox * stride - pad[1] + dx;
+                  if (ix < 0 || ix >= W) continue;
+                  const float* xp = &x.f[(iy * W + ix) * Ci];
+                  const float* wp = &w.f[((o * kh + dy) * kw + dx) * Ci];
+                  for (int64_t c = 0; c < Ci; ++c) acc += double(xp[c]) * double(wp[c]);
+                }
+              }
+              y.f[(oy * Wo + ox) * Co + o] = static_cast<float>(acc);
+            }
+        break;
+      }
+      case Op::AvgPool2d: {
+        const Buffer& x = in(n, 0);
+        Buffer& y = out(n);
+        const int64_t k = static_cast<int64_t>(a.scalar("kernel"));
+        const int64_t W = x.shape[1], C = x.shape[2], Ho = y.shape[0], Wo = y.shape[1];
+        for (int64_t oy = 0; oy < Ho; ++oy)
+          for (int64_t ox = 0; ox < Wo; ++ox)
+            for (int64_t c = 0; c < C; ++c) {
+              double acc = 0.0;
+              for (int64_t dy = 0; dy < k; ++dy)
+                for (int64_t dx = 0; dx < k; ++dx) acc += x.f[((oy * k + dy) * W + ox * k + dx) * C + c];
+              y.f[(oy * Wo + ox) * C + c] = static_cast<float>(acc / double(k * k));
+            }
+        break;
+      }
+      case Op::Transpose: {
+        const Buffer& x = in(n, 0);
+        Buffer& y = out(n);
+        const auto& perm = a.list("perm");
+        std::vector<int64_t> x_strides(x.shape.size(), 1);
+        for (size_t d = x.shape.size(); d-- > 1;) x_strides[d - 1] = x_strides[d] * x.shape[d];
+        std::vector<int64_t> index(y.shape.size(), 0);
+        for (size_t flat = 0; flat < y.f.size(); ++flat) {
+          int64_t source = 0;
+          for (size_t d = 0; d < index.size(); ++d) source += index[d] * x_strides[size_t(perm[d])];
+          y.f[flat] = x.f[size_t(source)];
+          for (size_t d = index.size(); d-- > 0;) {
+            if (++index[d] < y.shape[d]) break;
+            index[d] = 0;
+          }
+        }
+        break;
+      }
     }
   }
 

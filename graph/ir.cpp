@@ -232,6 +232,40 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
       out.shape = s0;
       break;
     }
+    case Op::Conv2d: {
+      const Shape& w = in[1]->shape;
+      const int64_t stride = static_cast<int64_t>(attrs.scalar("stride"));
+      const auto& pad = attrs.list("pad");
+      require(s0.size() == 3 && w.size() == 4 && w[3] == s0[2],
+              cat("Conv2d: x ", shape_str(s0), " must be [H, W, Ci] and w ", shape_str(w), " [Co, kh, kw, Ci]"));
+      require(stride > 0 && pad.size() == 4 && std::all_of(pad.begin(), pad.end(), [](int64_t p) { return p >= 0; }),
+              "Conv2d: stride must be positive and pad 4 non-negative numbers");
+      const int64_t h = s0[0] + pad[0] + pad[2] - w[1], wd = s0[1] + pad[1] + pad[3] - w[2];
+      require(w[1] > 0 && w[2] > 0 && h >= 0 && wd >= 0, cat("Conv2d: kernel ", shape_str(w), " larger than padded x ", shape_str(s0)));
+      if (in.size() == 3) require(in[2]->shape == Shape{w[0]}, cat("Conv2d: bias ", shape_str(in[2]->shape), " for ", w[0], " outputs"));
+      out.shape = {h / stride + 1, wd / stride + 1, w[0]};
+      break;
+    }
+    case Op::AvgPool2d: {
+      const int64_t k = static_cast<int64_t>(attrs.scalar("kernel"));
+      require(s0.size() == 3 && k > 0 && s0[0] % k == 0 && s0[1] % k == 0,
+              cat("AvgPool2d: x ", shape_str(s0), " must be [H, W, C] with H and W multiples of the kernel ", k));
+      out.shape = {s0[0] / k, s0[1] / k, s0[2]};
+      break;
+    }
+    case Op::Transpose: {
+      const auto& perm = attrs.list("perm");
+      std::vector<bool> seen(s0.size(), false);
+      bool ok = perm.size() == s0.size();
+      for (int64_t p : perm) {
+        ok = ok && p >= 0 && p < int64_t(s0.size()) && !seen[size_t(p)];
+        if (ok) seen[size_t(p)] = true;
+      }
+      require(ok, cat("Transpose: perm ", shape_str(perm), " is not a permutation of ", s0.size(), " axes"));
+      out.shape.clear();
+      for (int64_t p : perm) out.shape.push_back(s0[size_t(p)]);
+      break;
+    }
     case Op::MaskedMean: {
       require(s0.size() == 2 && in[1]->shape == Shape{s0[0]} && in[1]->dtype == DType::U8, "MaskedMean: x [T, C] with U8 mask [T]");
       out.shape = {s0[1]};

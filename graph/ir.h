@@ -97,6 +97,12 @@ class Graph {
   std::map<std::string, ValueId> by_name_;
 };
 
+// Ops whose input 1 is a weight the GEMM kernels read packed, as a Linear's [N, K...] flattened to [N, K]: the
+// Linears and Conv2d (whose [Co, kh, kw, Ci] is [Co, K] in the order its patches are gathered).
+inline bool gemm_op(Op op) {
+  return op == Op::Linear || op == Op::LinearGeluTanh || op == Op::LinearGatedResidual || op == Op::Conv2d;
+}
+
 // Output shape and dtype of `op` applied to `inputs` with `attrs`; the single home of each op's rules.
 Value infer_node(Op op, const std::string& name, const std::vector<const Value*>& inputs, const Attrs& attrs);
 

@@ -16,6 +16,6 @@ set_source_files_properties(${avx512_sources} PROPERTIES COMPILE_OPTIONS "${avx5
 set_source_files_properties(${avx512bf16_sources} PROPERTIES COMPILE_OPTIONS "${avx512bf16_flags}")
 set_source_files_properties(${amx_sources} PROPERTIES COMPILE_OPTIONS "${amx_flags}")
 
-add_library(wam_kernels STATIC dispatch.cpp pack.cpp
+add_library(wam_kernels STATIC conv2d.cpp dispatch.cpp pack.cpp
   ${portable_sources} ${avx2_sources} ${avx512_sources} ${avx512bf16_sources} ${amx_sources})
 target_link_libraries(wam_kernels PUBLIC wam_base)

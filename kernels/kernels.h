@@ -117,6 +117,29 @@ struct RopeArgs {
   int64_t row_begin = 0, row_end = 0;
 };
 
+// A 2D convolution over NHWC activations (x [h, w, ci] -> y [ho, wo, co], zero padding), as GEMMs of the
+// table's kind on strips of output pixels: each strip's patches are gathered into scratch (im2col, row (pixel)
+// by tap (dy, dx) by input channel, so each tap is one contiguous copy of ci floats), then multiplied by the
+// weight packed as a Linear's of [co, kh * kw * ci]: the graph's Conv2d weight [co, kh, kw, ci] flattened.
+// Written once over every ISA: its arithmetic is the `gemm` it is given (kernel_table(isa).f32_gemm or
+// bf16_gemm), so it is as fast and as exact as that GEMM. Pixels [m_begin, m_end) of the ho * wo.
+struct Conv2dArgs {
+  int64_t h = 0, w = 0, ci = 0;      // x [h, w, ci], rows contiguous
+  int64_t ho = 0, wo = 0, co = 0;    // y [ho, wo, co], rows contiguous
+  int64_t kh = 0, kw = 0, stride = 1;
+  int64_t pad_top = 0, pad_left = 0;  // bottom and right padding follow from ho, wo (reads past x are zeros)
+  const float* x = nullptr;
+  const void* weight = nullptr;       // packed [co, kh * kw * ci]
+  const float* bias = nullptr;        // [co] or null
+  float* y = nullptr;
+  int64_t m_begin = 0, m_end = 0;
+  void* scratch = nullptr;            // conv2d_scratch_bytes(...) per calling thread
+  size_t scratch_bytes = 0;
+};
+constexpr int64_t kConvStrip = 128;  // output pixels per strip (the GEMMs' row block)
+size_t conv2d_scratch_bytes(int64_t kh, int64_t kw, int64_t ci, int64_t co);
+void conv2d(const Conv2dArgs& args, void (*gemm)(const GemmArgs&));
+
 struct KernelTable {
   Isa isa;
   const char* f32_gemm_name;   // e.g. "f32_gemm_8x32__avx512"

@@ -21,7 +21,6 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-bool gemm_op(Op op) { return op == Op::Linear || op == Op::LinearGeluTanh || op == Op::LinearGatedResidual; }
 
 // Names of the weights that some graph multiplies by (input 1 of a GEMM): these are stored packed.
 std::set<std::string> gemm_weights(const std::vector<const Graph*>& graphs) {

@@ -135,6 +135,11 @@ TEST(ShapeInferenceTable, EveryOpOfOpsDefHasACase) {
       case Op::ReduceMean:
       case Op::ReduceRms: inputs = {x({2, 3})}, attrs.set("axis", 0), expected = {3}; break;
       case Op::MaskedMean: inputs = {x({2, 3}), x({2}, DType::U8)}, expected = {3}; break;
+      case Op::Conv2d:  // 3x3 stride 2, padded only at the bottom and right (the VAE's downsampling)
+        inputs = {x({6, 4, 3}), x({5, 3, 3, 3}), x({5})}, attrs.set("stride", 2.0).set("pad", Shape{0, 0, 1, 1}), expected = {3, 2, 5};
+        break;
+      case Op::AvgPool2d: inputs = {x({4, 6, 3})}, attrs.set("kernel", 2.0), expected = {2, 3, 3}; break;
+      case Op::Transpose: inputs = {x({2, 3, 4})}, attrs.set("perm", Shape{2, 0, 1}), expected = {4, 2, 3}; break;
       case Op::LinearGeluTanh: inputs = {x({2, 3}), x({4, 3}), x({4})}, expected = {2, 4}; break;
       case Op::LinearGatedResidual: inputs = {x({2, 3}), x({4, 3}), x({4}), x({2, 4}), x({4})}, expected = {2, 4}; break;
       case Op::LayerNormScaleShift: inputs = {x({2, 3}), x({3}), x({3})}, attrs.set("eps", 1e-5), expected = {2, 3}; break;
@@ -172,6 +177,20 @@ TEST_F(Rejections, Linear) {
   EXPECT_TRUE(rejects(Op::Linear, {x, in("wv", {7})}, {}, "rank"));
   EXPECT_TRUE(rejects(Op::Linear, {x, in("w3", {3, 7}), in("b4", {4})}, {}, "bias [4]"));
   EXPECT_TRUE(rejects(Op::Linear, {x, g.find("w3"), in("b13", {1, 3})}, {}, "bias [1, 3]"));
+}
+
+TEST_F(Rejections, ConvPoolTranspose) {
+  const ValueId x = in("x", {6, 4, 3});
+  const Attrs conv = Attrs().set("stride", 1.0).set("pad", Shape{1, 1, 1, 1});
+  EXPECT_TRUE(rejects(Op::Conv2d, {x, in("w2", {5, 3, 3, 2})}, conv, "[Co, kh, kw, Ci]"));
+  EXPECT_TRUE(rejects(Op::Conv2d, {in("flat", {6, 3}), in("w", {5, 3, 3, 3})}, conv, "[H, W, Ci]"));
+  EXPECT_TRUE(rejects(Op::Conv2d, {x, g.find("w")}, Attrs().set("stride", 0.0).set("pad", Shape{1, 1, 1, 1}), "stride"));
+  EXPECT_TRUE(rejects(Op::Conv2d, {x, g.find("w")}, Attrs().set("stride", 1.0).set("pad", Shape{1, 1}), "pad"));
+  EXPECT_TRUE(rejects(Op::Conv2d, {x, in("w9", {5, 9, 9, 3})}, conv, "larger than"));
+  EXPECT_TRUE(rejects(Op::Conv2d, {x, g.find("w"), in("b4", {4})}, conv, "bias [4]"));
+  EXPECT_TRUE(rejects(Op::AvgPool2d, {in("odd", {5, 4, 3})}, Attrs().set("kernel", 2.0), "multiples"));
+  EXPECT_TRUE(rejects(Op::Transpose, {x}, Attrs().set("perm", Shape{0, 0, 1}), "permutation"));
+  EXPECT_TRUE(rejects(Op::Transpose, {x}, Attrs().set("perm", Shape{1, 0}), "permutation"));
 }
 
 TEST_F(Rejections, Broadcast) {
