@@ -83,6 +83,11 @@ struct ModelConfig {
   int64_t latent_h = 0;       // observation.latent_h
   int64_t latent_w = 0;       // observation.latent_w
   std::optional<CanvasConfig> canvas;  // observation.canvas; absent: images cannot be fed, only obs_latent
+  // observation.encoder ("wan2.2-vae"), latent_mean and latent_std (video.in_dim each): the image encoder the
+  // latent comes from and its per-channel normalization z = (mu - mean) / std. Empty: not given (a bundle
+  // then takes no --vae, and images cannot be fed).
+  std::string encoder;
+  std::vector<float> latent_mean, latent_std;
   double shift = 1.0;         // schedule.shift
   std::vector<int> budgets;   // candidate budgets K, ascending
   // The two AnyStep parts are optional: a plain teacher (the released FastWAM checkpoints) has neither.

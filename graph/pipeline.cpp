@@ -113,6 +113,15 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
     run_fusion(m.scheduler, ctx);
   }
 
+  // 5b. The image encoder, if any: nothing to fold per call or per interval, so the generic passes only.
+  m.encoder = graphs.encoder;
+  if (!m.encoder.nodes().empty()) {
+    run_constant_folding(m.encoder, ctx);
+    run_dead_code_elimination(m.encoder, ctx);
+    run_cse(m.encoder, ctx);
+    run_fusion(m.encoder, ctx);
+  }
+
   // 6. The teacher, from the same weights: hoisted and fused, with t left as an input.
   if (options.keep_lora && teacher) {
     CompiledTeacher t{teacher->prologue, teacher->step};
@@ -128,7 +137,7 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
     m.teacher = std::move(t);
   }
 
-  std::vector<const Graph*> graphs_read = {&m.instruction, &prologue, &m.scheduler};
+  std::vector<const Graph*> graphs_read = {&m.instruction, &prologue, &m.scheduler, &m.encoder};
   for (const Graph& s : m.steps) graphs_read.push_back(&s);
   if (m.teacher) graphs_read.push_back(&m.teacher->step), graphs_read.push_back(&m.teacher->prologue);
   keep_used_weights(m, weights, *ctx.derived, graphs_read);

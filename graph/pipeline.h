@@ -39,6 +39,7 @@ struct CompiledModel {
   // What depends on the instruction alone (run when it changes; no nodes if nothing does), and the rest of
   // the prologue, which reads the instruction graph's outputs as inputs.
   Graph instruction{"instruction"};
+  Graph encoder{"encoder"};  // the canvas's encoder to obs_latent, if the model was given one (no nodes otherwise)
   Graph prologue{"prologue"};
   std::vector<Interval> intervals;
   std::vector<Graph> steps;  // steps[i] runs intervals[i]

@@ -268,7 +268,7 @@ ModelConfig parse(const json& root) {
   c.text_len = context.positive_int("text_len", kMaxTokens);
   c.proprio_dim = context.positive_int("proprio_dim");
   const Fields obs = top.object("observation");
-  obs.only({"latent_h", "latent_w", "canvas"});
+  obs.only({"latent_h", "latent_w", "canvas", "encoder", "latent_mean", "latent_std"});
   c.latent_h = obs.positive_int("latent_h", kMaxTokens);
   c.latent_w = obs.positive_int("latent_w", kMaxTokens);
   if (c.latent_h % c.video.patch_size[1]) fail("observation.latent_h: ", c.latent_h, " is not divisible by the patch height ", c.video.patch_size[1]);
@@ -277,6 +277,22 @@ ModelConfig parse(const json& root) {
     fail("observation: ", c.video_tokens(), " video tokens of head_dim ", c.video.head_dim, " exceed ", kMaxTokens,
          " tokens or ", kMaxRopeElements, " RoPE table elements");
   if (obs.has("canvas")) c.canvas = read_canvas(obs, c);
+  if (obs.has("encoder") || obs.has("latent_mean") || obs.has("latent_std")) {
+    // The three come together: the encoder names what made the latent, the statistics normalize it.
+    c.encoder = obs.string("encoder");
+    if (c.encoder != "wan2.2-vae") fail(obs.where("encoder"), "expected \"wan2.2-vae\" (the only image encoder), got \"", c.encoder, "\"");
+    for (auto [key, values, positive] : {std::tuple{"latent_mean", &c.latent_mean, false}, std::tuple{"latent_std", &c.latent_std, true}}) {
+      const json& v = obs.get(key);
+      if (!v.is_array() || int64_t(v.size()) != c.video.in_dim)
+        fail(obs.where(key), "expected an array of video.in_dim = ", c.video.in_dim, " numbers, got ", Fields::shown(v));
+      for (size_t i = 0; i < v.size(); ++i) {
+        const bool ok = v[i].is_number() && std::isfinite(v[i].get<double>()) && (!positive || v[i].get<double>() > 0) &&
+                        std::abs(v[i].get<double>()) < 1e6;
+        if (!ok) fail(obs.where(key), "[", i, "] = ", Fields::shown(v[i]), ": expected a finite number", positive ? " > 0" : "", " below 1e6 in magnitude");
+        values->push_back(v[i].get<float>());
+      }
+    }
+  }
   top.object("schedule").only({"shift"});
   c.shift = top.object("schedule").number("shift", 0.0, 1000.0, true);
 
@@ -382,6 +398,11 @@ std::string config_to_json(const ModelConfig& c) {
                          {"at", json::array({k.top, k.left})}, {"rotate180", k.rotate180}});
     observation["canvas"] = {{"height", c.canvas->height}, {"width", c.canvas->width}, {"resample", c.canvas->resample},
                              {"cameras", cameras}};
+  }
+  if (!c.encoder.empty()) {
+    observation["encoder"] = c.encoder;
+    observation["latent_mean"] = c.latent_mean;
+    observation["latent_std"] = c.latent_std;
   }
   json root = {{"format", "anystep-wam-export"},
                {"format_version", kFormatVersion},

@@ -29,6 +29,11 @@ Model::Model(std::shared_ptr<const EngineModel> engine) : engine_(std::move(engi
   info_.latent_channels = c.video.in_dim;
   info_.latent_h = c.latent_h;
   info_.latent_w = c.latent_w;
+  info_.has_encoder = engine_->has_encoder();
+  if (c.canvas) {
+    info_.canvas_height = c.canvas->height, info_.canvas_width = c.canvas->width;
+    for (const CanvasCamera& k : c.canvas->cameras) info_.cameras.push_back(k.name);
+  }
   info_.budgets = c.budgets;
   for (int k : engine_->bundle().manifest().at("budgets")) info_.compiled_budgets.push_back(k);
   info_.modalities = c.scheduler.modalities;

@@ -10,9 +10,11 @@
 #include "engine/plan.h"
 #include "engine/reference_executor.h"
 #include "graph/builders/fastwam.h"
+#include "graph/builders/wan_vae.h"
 #include "graph/serialize.h"
 #include "importer/config.h"
 #include "importer/strict_json.h"
+#include "importer/wan_vae.h"
 #include "kernels/kernels.h"
 
 namespace wam {
@@ -146,17 +148,36 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
   for (int k : co.budgets)
     if (std::find(ex.config.budgets.begin(), ex.config.budgets.end(), k) == ex.config.budgets.end())
       fail("--budgets: ", k, " is not one of the export's budgets");
-  const ModelGraphs graphs = ex.student_graphs();
+  ModelGraphs graphs = ex.student_graphs();
+  TensorMap weights = ex.all_weights();
+  json encoder_info;
+  if (!options.vae.empty()) {
+    const std::string vae_where = options.vae.string();
+    if (!ex.config.canvas) fail("--vae ", vae_where, ": the export's config.json has no observation.canvas (the encoder's input)");
+    if (ex.config.encoder.empty())
+      fail("--vae ", vae_where, ": the export's config.json has no observation.encoder, latent_mean and latent_std (the latent's "
+           "normalization; scripts/import-fastwam writes them)");
+    const WanVaeEncoder vae = load_wan_vae_encoder(options.vae);
+    if (vae.z != ex.config.video.in_dim)
+      fail(vae_where, ": the VAE's latent has ", vae.z, " channels (encoder.head.2.weight), the model's video.in_dim is ", ex.config.video.in_dim);
+    graphs.encoder = build_wan_vae_encoder({vae.dim, vae.z, ex.config.canvas->height, ex.config.canvas->width, ex.config.latent_mean, ex.config.latent_std});
+    for (const auto& [name, t] : vae.weights) weights[name] = t;
+    encoder_info = {{"kind", ex.config.encoder}, {"file", options.vae.filename().string()}, {"dim", vae.dim}, {"z", vae.z},
+                    {"tensors", vae.weights.size()}, {"ignored", vae.ignored}, {"prefixed", vae.prefixed}};
+    say(cat("VAE encoder from ", vae_where, ": width ", vae.dim, ", ", vae.z, " latent channels, ", vae.weights.size(), " tensors used on one frame, ",
+            vae.ignored, " ignored (decoder, conv2, time_conv)"));
+  }
   const int64_t flops_before = graph_flops(graphs.step);  // the builder's step, before any pass
   say("compiling: LoRA fusion, hoisting, per-interval folding, fusion");
   const ModelGraphs teacher = ex.teacher_graphs();
-  const CompiledModel m = compile_model(ex.config, graphs, ex.all_weights(), co,
+  const CompiledModel m = compile_model(ex.config, graphs, weights, co,
                                         [](const Graph& g, const TensorMap& w, const TensorMap& in) { return run_reference(g, w, in); },
                                         options.keep_lora ? &teacher : nullptr);
   say(cat("compiled ", m.steps.size(), " step intervals; LoRA applied ", m.report.count("lora.applied") ? m.report.at("lora.applied") : 0));
 
   // Tensors: packed GEMM weights, plain weights, constants (deduplicated by content).
   std::vector<const Graph*> all_graphs = {&m.instruction, &m.prologue};
+  if (!m.encoder.nodes().empty()) all_graphs.push_back(&m.encoder);
   if (ex.config.has_scheduler) all_graphs.push_back(&m.scheduler);
   for (const Graph& s : m.steps) all_graphs.push_back(&s);
   if (m.teacher) all_graphs.push_back(&m.teacher->prologue), all_graphs.push_back(&m.teacher->step);
@@ -255,6 +276,10 @@ json convert_export(const fs::path& export_dir, const fs::path& out, const Conve
                    {"report", report}};
   if (ex.config.has_scheduler) manifest["graphs"]["scheduler"] = graph_to_json(m.scheduler, constant_tensor(m.scheduler));
   if (!m.instruction.nodes().empty()) manifest["graphs"]["instruction"] = graph_to_json(m.instruction, constant_tensor(m.instruction));
+  if (!m.encoder.nodes().empty()) {
+    manifest["graphs"]["encoder"] = graph_to_json(m.encoder, constant_tensor(m.encoder));
+    manifest["encoder"] = encoder_info;
+  }
   if (m.teacher)
     manifest["graphs"]["teacher"] = {{"prologue", graph_to_json(m.teacher->prologue, constant_tensor(m.teacher->prologue))},
                                      {"step", graph_to_json(m.teacher->step, constant_tensor(m.teacher->step))}};
@@ -352,10 +377,12 @@ Bundle Bundle::open(const fs::path& path) {
                                      : "the bundle has a scheduler graph but its config no scheduler");
       if (b.config_.has_scheduler) check_graph_numbers(graphs.at("scheduler"), "scheduler");
       if (graphs.contains("instruction")) check_graph_numbers(graphs.at("instruction"), "instruction");
+      if (graphs.contains("encoder")) check_graph_numbers(graphs.at("encoder"), "encoder");
       if (graphs.contains("teacher"))
         for (const char* g : {"prologue", "step"}) check_graph_numbers(graphs.at("teacher").at(g), cat("teacher ", g));
       b.instruction_ = std::make_unique<Graph>(graphs.contains("instruction") ? graph_from_json(graphs.at("instruction"), constant) : Graph("instruction"));
       b.prologue_ = std::make_unique<Graph>(graph_from_json(graphs.at("prologue"), constant));
+      b.encoder_ = std::make_unique<Graph>(graphs.contains("encoder") ? graph_from_json(graphs.at("encoder"), constant) : Graph("encoder"));
       b.scheduler_ = std::make_unique<Graph>(b.config_.has_scheduler ? graph_from_json(graphs.at("scheduler"), constant) : Graph("scheduler"));
       const json& index = graphs.at("step_constants");
       const json& intervals = m.at("intervals");
@@ -382,6 +409,14 @@ Bundle Bundle::open(const fs::path& path) {
       check_interface(*b.instruction_, student.prologue, nullptr, {});
       check_interface(*b.prologue_, student.prologue, b.instruction_.get(), {});
       if (b.config_.has_scheduler) check_interface(*b.scheduler_, student.scheduler, nullptr, {"risk", "benefit"});
+      if (b.has_encoder()) {
+        // The canvas in, the prologue's obs_latent out.
+        if (!b.config_.canvas) fail("the bundle has an encoder graph but its config no observation.canvas");
+        Graph pixels("encoder interface");
+        pixels.add_output("obs_latent", pixels.add_input("obs_latent", DType::F32, student.prologue.value(student.prologue.find("obs_latent")).shape));
+        pixels.add_input("pixels", DType::F32, {3, 1, b.config_.canvas->height, b.config_.canvas->width});
+        check_interface(*b.encoder_, pixels, nullptr, {"obs_latent"});
+      }
       for (const Graph& step : b.steps_) check_interface(step, student.step, b.prologue_.get(), {"velocity", "hidden"});
       if (b.teacher_step_) {
         const ModelGraphs teacher = build_fastwam(b.config_, FastWamOptions{{}, false});
@@ -390,7 +425,7 @@ Bundle Bundle::open(const fs::path& path) {
       }
       // Every weight a graph reads is in the index with the graph's shape.
       // An absent scheduler or instruction graph reads none.
-      std::vector<const Graph*> all = {b.instruction_.get(), b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};
+      std::vector<const Graph*> all = {b.instruction_.get(), b.encoder_.get(), b.prologue_.get(), b.scheduler_.get(), &b.steps_.front()};
       if (b.teacher_step_) all.push_back(b.teacher_prologue_.get()), all.push_back(b.teacher_step_.get());
       for (const Graph* g : all)
         for (ValueId id : g->weights()) {

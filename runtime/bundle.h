@@ -4,7 +4,7 @@
 //   wam.format          "anystep-wam-bundle"
 //   wam.format_version  "1"
 //   wam.manifest        JSON: family, config, stats, gemm dtype, budgets, intervals, the compiled graphs
-//                       (the instruction's, if any, prologue, one step structure with a constant index per interval, the scheduler
+//                       (the instruction's, if any, the image encoder's, if any, prologue, one step structure with a constant index per interval, the scheduler
 //                       unless the model has none, and
 //                       with --keep-lora the teacher's prologue and step),
 //                       the weight index (packed or plain, shape) and the compiler's report
@@ -36,6 +36,9 @@ struct ConvertOptions {
   std::vector<int> budgets;   // empty: the export's
   bool keep_lora = false;
   bool force = false;         // overwrite an existing output
+  // The Wan2.2 VAE checkpoint (importer/wan_vae.h) whose encoder the bundle gains, for camera images as input;
+  // empty: none (the bundle takes obs_latent only).
+  std::filesystem::path vae;
 };
 
 // Imports EXPORT_DIR, compiles it and writes the bundle to `out` atomically (a temporary file beside it,
@@ -56,6 +59,10 @@ class Bundle {
   bool has_instruction() const { return !instruction_->nodes().empty(); }
   const Graph& instruction() const { return *instruction_; }
   const Graph& prologue() const { return *prologue_; }
+  // The camera canvas's encoder (graph/builders/wan_vae.h: `pixels` in, the prologue's `obs_latent` out), in
+  // bundles converted with --vae; no nodes otherwise.
+  bool has_encoder() const { return !encoder_->nodes().empty(); }
+  const Graph& encoder() const { return *encoder_; }
   bool has_scheduler() const { return config_.has_scheduler; }
   const Graph& scheduler() const { return *scheduler_; }  // empty (no nodes) without a scheduler
   const std::vector<Interval>& intervals() const { return intervals_; }
@@ -81,7 +88,7 @@ class Bundle {
   ModelConfig config_;
   NormStats stats_;
   DType gemm_dtype_ = DType::F32;
-  std::unique_ptr<Graph> instruction_, prologue_, scheduler_, teacher_prologue_, teacher_step_;
+  std::unique_ptr<Graph> instruction_, encoder_, prologue_, scheduler_, teacher_prologue_, teacher_step_;
   std::vector<Interval> intervals_;
   std::vector<Graph> steps_;
   TensorMap plain_, packed_;

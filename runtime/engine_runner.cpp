@@ -6,6 +6,7 @@
 
 #include "base/error.h"
 #include "engine/profiler.h"
+#include "runtime/canvas.h"
 #include "runtime/policy.h"
 
 namespace wam {
@@ -26,6 +27,7 @@ std::shared_ptr<const EngineModel> EngineModel::load(const std::filesystem::path
     model->instruction_ = Plan::build(b.instruction(), *model->weights_, po);
     for (const auto& [name, slot] : model->instruction_->outputs()) pro.external_inputs.push_back(name);
   }
+  if (b.has_encoder()) model->encoder_ = Plan::build(b.encoder(), *model->weights_, po);
   model->prologue_ = Plan::build(b.prologue(), *model->weights_, pro);
   for (const auto& [name, slot] : model->prologue_->outputs()) po.external_inputs.push_back(name);
   for (size_t i = 0; i < b.intervals().size(); ++i) model->steps_.push_back(Plan::build(b.step(i), *model->weights_, po));
@@ -46,6 +48,12 @@ const Plan& EngineModel::scheduler() const {
 const Plan& EngineModel::instruction() const {
   if (!instruction_) fail(bundle_.path().string(), ": has no instruction stage (nothing of its prologue depends on the instruction alone)");
   return *instruction_;
+}
+
+const Plan& EngineModel::encoder() const {
+  if (!encoder_)
+    fail(bundle_.path().string(), ": has no image encoder (convert the export with --vae Wan2.2_VAE.safetensors to feed camera images)");
+  return *encoder_;
 }
 
 const Plan& EngineModel::teacher_prologue() const {
@@ -88,6 +96,13 @@ EngineSession::EngineSession(std::shared_ptr<const EngineModel> model) : model_(
     for (const std::string& name : model_->prologue().external_inputs())
       prologue_externals_.push_back(instruction_.data() + instruction.output(name).offset);
   }
+  if (model_->has_encoder()) {
+    const Plan& encoder = model_->encoder();
+    scratch = std::max(scratch, encoder.scratch_floats_per_thread());
+    encoder_.reserve(encoder.arena_bytes(), 0);  // its scratch is the prologue's
+    obs_latent_.resize(size_t(numel(encoder.output("obs_latent").shape)));
+    canvas_.resize(size_t(numel(encoder.input("pixels").shape)));  // [3, 1, H, W] floats: H x W x 3 bytes
+  }
   context_.reserve(model_->prologue().arena_bytes(), scratch * size_t(pool_.threads()));
   work_.reserve(arena, scratch * size_t(pool_.threads()));
   if (model_->has_scheduler()) scheduler_.reserve(model_->scheduler().arena_bytes(), scratch * size_t(pool_.threads()));
@@ -107,12 +122,60 @@ void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions
   static constexpr const char* kCallName[] = {"default", "adaptive", "fixed", "gate"};
   ProfileScope call(profiler_, ProfileKind::call, kCallName[int(runner_->resolve(options.policy).kind)]);
   try {
-    runner_->run(inputs, outputs, options);
+    outputs.canvas_ms = outputs.encoder_ms = 0;
+    if (inputs.images.empty()) {
+      runner_->run(inputs, outputs, options);
+    } else {
+      // The images' latent first, then the call on it: the same call as with that latent given.
+      if (!inputs.obs_latent.empty()) fail("obs_latent: given as well as camera images (give one or the other)");
+      const ModelConfig& c = config();
+      image_views_.clear();
+      for (const CameraImage& image : inputs.images) image_views_.push_back({image.rgb, image.height, image.width, image.row_stride});
+      const size_t canvas_bytes = canvas_.size();
+      if (!outputs.canvas.empty() && outputs.canvas.size() != canvas_bytes)
+        fail("canvas: ", outputs.canvas.size(), " bytes, expected ", canvas_bytes, " (", c.canvas->height, " x ", c.canvas->width, " x 3)");
+      if (!outputs.obs_latent.empty() && outputs.obs_latent.size() != obs_latent_.size())
+        fail("obs_latent (output): ", outputs.obs_latent.size(), " values, expected ", obs_latent_.size());
+      encode(image_views_, outputs.canvas.empty() ? canvas_.data() : outputs.canvas.data(), obs_latent_.data(), &outputs.canvas_ms,
+             &outputs.encoder_ms);
+      if (!outputs.obs_latent.empty()) std::copy(obs_latent_.begin(), obs_latent_.end(), outputs.obs_latent.begin());
+      Inputs with_latent = inputs;
+      with_latent.images = {};
+      with_latent.obs_latent = obs_latent_;
+      const double canvas_ms = outputs.canvas_ms, encoder_ms = outputs.encoder_ms;
+      runner_->run(with_latent, outputs, options);
+      outputs.canvas_ms = canvas_ms, outputs.encoder_ms = encoder_ms;
+      outputs.call_ms += canvas_ms + encoder_ms;
+    }
   } catch (...) {
     profiler_ = nullptr;
     throw;
   }
   profiler_ = nullptr;
+}
+
+void EngineSession::encode(std::span<const RgbView> images, uint8_t* canvas, float* obs_latent, double* canvas_ms, double* encoder_ms) {
+  const Plan& p = model_->encoder();
+  const CanvasConfig& layout = *config().canvas;  // a bundle with an encoder has a canvas (Bundle::open checks)
+  auto ms_since = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+  };
+  auto start = std::chrono::steady_clock::now();
+  {
+    ProfileScope step(profiler_, ProfileKind::step, "canvas", "canvas");
+    const RgbImage image = with_context("images", [&] { return build_canvas(layout, images); });
+    std::copy(image.pixels.begin(), image.pixels.end(), canvas);
+    canvas_pixels(image.view(), reinterpret_cast<float*>(encoder_.data() + p.input("pixels").offset));
+  }
+  if (canvas_ms) *canvas_ms = ms_since(start);
+  start = std::chrono::steady_clock::now();
+  {
+    ProfileScope step(profiler_, ProfileKind::step, "encoder", p.name().c_str());
+    p.run(encoder_.data(), context_.scratch(), pool_, nullptr, profiler_);
+  }
+  const Plan::Slot& out = p.output("obs_latent");
+  std::memcpy(obs_latent, encoder_.data() + out.offset, out.bytes());
+  if (encoder_ms) *encoder_ms = ms_since(start);
 }
 
 // The call's bytes of the builder's prologue input `name` (context_mask_ filled for this call).

@@ -11,6 +11,7 @@
 #include "engine/plan.h"
 #include "runtime/bundle.h"
 #include "runtime/call_io.h"
+#include "runtime/rgb_image.h"
 #include "runtime/denoiser.h"
 #include "runtime/policy_runner.h"
 
@@ -40,6 +41,9 @@ class EngineModel {
   bool has_instruction() const { return instruction_ != nullptr; }
   const Plan& instruction() const;  // throws wam::Error for a bundle without one
   const Plan& prologue() const { return *prologue_; }
+  // The camera canvas's encoder (bundles converted with --vae): `pixels` in, `obs_latent` out.
+  bool has_encoder() const { return encoder_ != nullptr; }
+  const Plan& encoder() const;  // throws wam::Error for a bundle without one
   bool has_scheduler() const { return scheduler_ != nullptr; }
   const Plan& scheduler() const;  // throws wam::Error for a model without a scheduler
   const Plan& step(size_t interval) const { return *steps_.at(interval); }
@@ -57,7 +61,7 @@ class EngineModel {
   kernels::Isa isa_ = kernels::Isa::portable;
   int threads_ = 1;
   std::unique_ptr<WeightStorePacked> weights_;
-  std::unique_ptr<Plan> instruction_, prologue_, scheduler_, teacher_prologue_, teacher_step_;
+  std::unique_ptr<Plan> instruction_, encoder_, prologue_, scheduler_, teacher_prologue_, teacher_step_;
   std::vector<std::unique_ptr<Plan>> steps_;
 };
 
@@ -72,6 +76,12 @@ class EngineSession final : public Denoiser {
 
   // One policy call (runtime/policy_runner.h): no heap allocation after the first.
   void run(const Inputs& inputs, Outputs& outputs, const RunOptions& options);
+
+  // The canvas of `images` (one per camera, in the config's order) and its latent, into `canvas` [H, W, 3]
+  // and `obs_latent` (in_dim x latent_h x latent_w floats). Throws wam::Error for a bundle without an encoder
+  // or a wrong number of images. Times each part into the two counts.
+  void encode(std::span<const RgbView> images, uint8_t* canvas, float* obs_latent, double* canvas_ms = nullptr,
+              double* encoder_ms = nullptr);
 
   // Denoiser
   const ModelConfig& config() const override { return model_->config(); }
@@ -95,6 +105,10 @@ class EngineSession final : public Denoiser {
   ThreadPool pool_;
   Arena context_, work_, scheduler_, teacher_context_;
   Arena instruction_;
+  Arena encoder_;                       // the encoder's (bundles with one)
+  std::vector<float> obs_latent_;       // a call's latent of its images
+  std::vector<uint8_t> canvas_;         // and their canvas, when the caller does not take it
+  std::vector<RgbView> image_views_;
   std::vector<std::byte> instruction_key_;  // the instruction plan's inputs at its last run
   bool instruction_valid_ = false;          // instruction_ holds the outputs for instruction_key_
   std::vector<const void*> prologue_externals_;  // the prologue's external inputs, in the instruction's arena

@@ -92,6 +92,8 @@ wam_test(plan_test
   SOURCES engine/plan_test.cpp
   LIBS wam_runtime)
 
+wam_test(vae_encoder_test SOURCES runtime/vae_encoder_test.cpp LIBS wam_runtime)
+
 wam_test(bundle_test
   SOURCES runtime/bundle_test.cpp runtime/convert_streaming_test.cpp
   LIBS wam_runtime)

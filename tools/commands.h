@@ -18,5 +18,6 @@ Command add_run_command(CLI::App& app);
 Command add_convert_command(CLI::App& app);
 Command add_bench_command(CLI::App& app);
 Command add_canvas_command(CLI::App& app);
+Command add_encode_command(CLI::App& app);
 
 }  // namespace wam

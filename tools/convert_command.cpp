@@ -13,7 +13,7 @@ namespace wam {
 Command add_convert_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("convert", "compile an export into one .wamb bundle");
   struct Args {
-    std::string export_dir, output, dtype = "f32", budgets;
+    std::string export_dir, output, dtype = "f32", budgets, vae;
     bool keep_lora = false, force = false, json = false, check_weights = false;
   };
   auto a = std::make_shared<Args>();
@@ -21,6 +21,7 @@ Command add_convert_command(CLI::App& app) {
   cmd->add_option("-o,--output", a->output, "bundle to write (.wamb)")->required();
   cmd->add_option("--dtype", a->dtype, "GEMM weight dtype: f32 | bf16")->default_val("f32");
   cmd->add_option("--budgets", a->budgets, "candidate budgets to compile, e.g. 1-10 (default: the export's)");
+  cmd->add_option("--vae", a->vae, "the Wan2.2 VAE (Wan2.2_VAE.safetensors) whose encoder turns camera images into obs_latent");
   cmd->add_flag("--keep-lora", a->keep_lora, "keep the low-rank side paths instead of fusing them");
   cmd->add_flag("--force", a->force, "overwrite an existing output");
   cmd->add_flag("--check-weights", a->check_weights, "scan every weight (base, adapter, scheduler) for NaN / Inf first; fail naming them");
@@ -33,6 +34,7 @@ Command add_convert_command(CLI::App& app) {
     if (!a->budgets.empty()) o.budgets = parse_budget_list(a->budgets);
     o.keep_lora = a->keep_lora;
     o.force = a->force;
+    o.vae = a->vae;
     WeightCheck checked;
     if (a->check_weights) {
       // Before compiling: a NaN folded into the bundle would be much harder to trace back to its tensor.

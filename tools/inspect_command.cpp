@@ -107,6 +107,10 @@ json inspect_bundle(const fs::path& path, std::optional<kernels::Isa> isa) {
     plans["instruction"] = plan_json(model->instruction(), b.instruction());
     plans["instruction"]["outputs"] = model->instruction().outputs().size();
   }
+  if (model->has_encoder()) {
+    plans["encoder"] = plan_json(model->encoder(), b.encoder());
+    plans["encoder"]["source"] = m.at("encoder");
+  }
   return {{"path", path.string()},
           {"kind", "bundle"},
           {"family", m.at("family")},
@@ -179,6 +183,12 @@ void print_text(const json& j) {
       line("instruction (once per instruction, kept while it is unchanged; " + std::to_string(p["instruction"]["outputs"].get<size_t>()) +
                " outputs)",
            p["instruction"]);
+    if (p.contains("encoder")) {
+      const json& e = p["encoder"]["source"];
+      line("encoder (" + e["kind"].get<std::string>() + " from " + e["file"].get<std::string>() + ", width " + std::to_string(e["dim"].get<int64_t>()) +
+               ", camera canvas to obs_latent, every call with images)",
+           p["encoder"]);
+    }
     line("prologue", p["prologue"]);
     line("step (" + std::to_string(p["step"].size()) + " intervals, first)", p["step"][0]);
     if (p.contains("scheduler")) line("scheduler", p["scheduler"]);

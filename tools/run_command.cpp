@@ -8,6 +8,7 @@
 #include "importer/safetensors.h"
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
+#include "runtime/image_file.h"
 #include "runtime/reference_runner.h"
 #include "tools/commands.h"
 
@@ -17,7 +18,7 @@ Command add_run_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
     std::string model, output, policy = "default", isa, trace;
-    std::vector<std::string> inputs;
+    std::vector<std::string> inputs, images;
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
     double deadline_ms = 0;
@@ -28,6 +29,9 @@ Command add_run_command(CLI::App& app) {
   cmd->add_option("--inputs", a->inputs,
                   "input tensors (.safetensors); may be given more than once (e.g. text, then the observation), a name in "
                   "two files is an error; missing ones are generated from --seed");
+  cmd->add_option("--images", a->images, "camera images (PNG or JPEG), one per camera in the order of observation.canvas.cameras "
+                                         "(comma-separated or repeated): encoded to obs_latent (a bundle converted with --vae)")
+      ->delimiter(',');
   cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
   cmd->add_option("--policy", a->policy,
                   "default | adaptive | fixed:K | gate (default: the model's own, adaptive, or fixed:K with its largest budget "
@@ -73,7 +77,7 @@ Command add_run_command(CLI::App& app) {
       // A previous run's output file holds its inputs and its outputs; docs/run-io.md promises that
       // `--inputs OUT.safetensors` reproduces the run, so the outputs are skipped (they were rejected as
       // unknown inputs before). Any other unknown name is still an error (complete_inputs).
-      const std::set<std::string> outputs = {"action", "action_normalized", "preview", "risk", "benefit", "budget", "evaluations"};
+      const std::set<std::string> outputs = {"action", "action_normalized", "preview", "risk", "benefit", "budget", "evaluations", "canvas"};
       for (const auto& e : file.entries()) {
         if (outputs.count(e.name)) continue;
         if (auto it = given_by.find(e.name); it != given_by.end())
@@ -82,6 +86,18 @@ Command add_run_command(CLI::App& app) {
         given_by[e.name] = path;
       }
     }
+    // Images: the call encodes them to obs_latent; the output file keeps that latent (and the canvas), so
+    // `--inputs OUT` replays the call without them.
+    std::vector<RgbImage> frames;
+    std::vector<CameraImage> cameras;
+    if (!a->images.empty()) {
+      if (!bundle) fail("--images: encoding camera images needs a bundle converted with --vae; ", a->model, " is an export directory");
+      engine->encoder();  // names --vae when the bundle has none
+      if (given.count("obs_latent"))
+        fail("--images: obs_latent is also given (in ", given_by.at("obs_latent"), "); give the images or the latent, not both");
+      for (const std::string& path : a->images) frames.push_back(read_rgb_image(path));
+      for (const RgbImage& f : frames) cameras.push_back({f.pixels.data(), f.height, f.width, 3 * f.width});
+    }
     std::string inputs_label;
     for (const std::string& path : a->inputs) inputs_label += (inputs_label.empty() ? "" : ", ") + path;
     TensorMap generated;
@@ -89,19 +105,31 @@ Command add_run_command(CLI::App& app) {
                                            [&] { return complete_inputs(config, given, a->seed, generated, options.policy.kind == Policy::Kind::gate); });
     const auto loaded = std::chrono::steady_clock::now();
     CallOutputs result(config);
+    Tensor canvas, encoded;
+    if (!cameras.empty()) {
+      // complete_inputs generated a latent; the images' replaces it.
+      generated.erase("obs_latent");
+      canvas = Tensor::zeros(DType::U8, {config.canvas->height, config.canvas->width, 3});
+      encoded = Tensor::zeros(DType::F32, inputs.obs_latent.shape());
+      result.view.canvas = {canvas.mutable_data_as<uint8_t>(), size_t(canvas.numel())};
+      result.view.obs_latent = {encoded.mutable_data_as<float>(), size_t(encoded.numel())};
+    }
     std::unique_ptr<Profiler> profiler;
     if (!a->trace.empty()) {
       if (!bundle) fail("--trace: profiles the engine; ", a->model, " is an export directory (convert it to a bundle)");
       profiler = std::make_unique<Profiler>();
       options.profiler = profiler.get();
     }
-    if (bundle) EngineSession(engine).run(input_views(inputs), result.view, options);
+    Inputs views = input_views(inputs);
+    if (!cameras.empty()) views.obs_latent = {}, views.images = cameras;
+    if (bundle) EngineSession(engine).run(views, result.view, options);
     else ReferenceRunner(*model, a->teacher).run(input_views(inputs), result.view, options);
     const auto done = std::chrono::steady_clock::now();
     const Outputs& r = result.view;
     const std::string executor = bundle ? cat("engine (", kernels::isa_name(engine->isa()), ", ", a->threads, " threads)") : "reference";
 
     std::vector<std::pair<std::string, Tensor>> out = result.tensors();
+    if (!cameras.empty()) out.emplace_back("canvas", canvas), out.emplace_back("obs_latent", encoded);
     for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
     write_safetensors(a->output, out, {{"policy", r.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
 
@@ -114,6 +142,7 @@ Command add_run_command(CLI::App& app) {
                           {"evaluations", r.evaluations}, {"executor", executor}, {"teacher", a->teacher},
                           {"risk", result.risk.to_f32()}, {"load_ms", load_ms}, {"call_ms", call_ms},
                           {"prologue_ms", r.prologue_ms}, {"instruction_ms", r.instruction_ms}, {"scheduler_ms", r.scheduler_ms},
+                          {"canvas_ms", r.canvas_ms}, {"encoder_ms", r.encoder_ms},
                           {"step_ms", r.step_ms}};
       for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
       if (profiler) j["profile"] = profiler->summary();
@@ -123,9 +152,9 @@ Command add_run_command(CLI::App& app) {
                 << ") in " << call_ms << " ms";
       if (r.deadline_lowered) std::cout << " (the deadline lowered it from " << r.requested_budget << ")";
       std::string names;
-      for (const auto& item : result.tensors()) names += (names.empty() ? "" : ", ") + item.first;
+      for (const auto& item : out) names += (names.empty() ? "" : ", ") + item.first;
       std::cout << "; wrote " << names;
-      if (!generated.empty()) std::cout << " and the generated inputs";
+      if (!generated.empty()) std::cout << " (generated inputs among them)";
       std::cout << " to " << a->output << "\n";
     }
     return 0;

@@ -22,6 +22,9 @@ struct ModelGraphs {
   // The prologue inputs that stay the same through an episode (the instruction): what depends on them alone
   // is computed once per instruction (graph/passes/instruction_split.h).
   std::vector<std::string> instruction_inputs;
+  // The camera canvas's encoder (graph/builders/wan_vae.h), producing the prologue's `obs_latent`; empty (no
+  // nodes) when the model is compiled without one.
+  Graph encoder{"encoder"};
 };
 
 ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options);

@@ -38,6 +38,9 @@ struct ModelInfo {
   int64_t text_len = 0, text_dim = 0;                           // text [text_len, text_dim], text_mask [text_len]
   int64_t proprio_dim = 0;                                      // state [proprio_dim]
   int64_t latent_channels = 0, latent_h = 0, latent_w = 0;      // obs_latent [latent_channels, 1, latent_h, latent_w]
+  bool has_encoder = false;                                     // camera images can replace obs_latent (Inputs::images)
+  int64_t canvas_height = 0, canvas_width = 0;                  // the canvas the images make (0 without a canvas)
+  std::vector<std::string> cameras;                             // the images' order (observation.canvas.cameras)
   std::vector<int> budgets;                                     // budgets the scheduler predicts for (benefit rows)
   std::vector<int> compiled_budgets;                            // budgets this bundle can run
   std::vector<std::string> modalities;                          // risk [M], benefit [budgets, M]; empty without a scheduler
@@ -73,12 +76,21 @@ struct RunOptions {
   bool reuse_instruction = true;
 };
 
+// One camera frame in caller memory: 8-bit RGB, `height` rows of `width` pixels, rows `row_stride` bytes apart.
+struct CameraImage {
+  const uint8_t* rgb = nullptr;
+  int64_t height = 0, width = 0, row_stride = 0;
+};
+
 struct Inputs {
   std::span<const float> noise;        // [H, A], x_1 ~ N(0, I)
   std::span<const float> text;         // [L, text_dim] instruction embeddings
   std::span<const uint8_t> text_mask;  // [L], nonzero = valid token; empty = all valid
   std::span<const float> state;        // [P] proprioception in robot units
   std::span<const float> obs_latent;   // [C, 1, h, w] camera latents
+  // Or the camera frames, one per camera in ModelInfo::cameras' order (bundles converted with --vae): the call
+  // builds the canvas and encodes it to obs_latent first. Give images or obs_latent, not both.
+  std::span<const CameraImage> images;
   std::span<const uint8_t> frames;     // [3, frame_height, frame_width, 3] RGB, oldest first (gate policy only)
   int64_t frame_height = 0, frame_width = 0;
 };
@@ -90,6 +102,8 @@ struct Outputs {
   std::span<float> preview;            // [H, A] optional: x0_hat = x_1 - u(x_1, 1, 0)
   std::span<float> risk;               // [M] optional: the scheduler's rho (adaptive; zeros otherwise)
   std::span<float> benefit;            // [budgets, M] optional: the scheduler's S (adaptive; zeros otherwise)
+  std::span<uint8_t> canvas;           // [canvas_height, canvas_width, 3] optional: the canvas the images made
+  std::span<float> obs_latent;         // [C, 1, h, w] optional: the images' latent (replaying it as input is bitwise the same call)
 
   // Written by every call.
   int budget = 0;                  // K run
@@ -100,6 +114,7 @@ struct Outputs {
   double prologue_ms = 0, scheduler_ms = 0, call_ms = 0;
   bool instruction_reused = false;  // the instruction's stage was kept from the session's previous call
   double instruction_ms = 0;        // the part of prologue_ms spent on the instruction's stage (0 if reused)
+  double canvas_ms = 0, encoder_ms = 0;  // building the canvas and encoding it (calls with images; in call_ms)
   std::vector<double> step_ms;     // one per evaluation, the preview first (its capacity is reused)
 };
 
