@@ -80,6 +80,9 @@ struct ModelConfig {
   ActionConfig action;
   int64_t text_len = 0;       // context.text_len
   int64_t proprio_dim = 0;    // context.proprio_dim
+  // context.prompt_template: what an instruction is formatted into before its text embeddings are looked up
+  // (importer/prompt_template.h, runtime/text_cache.h). Empty: none given, so `wam run --instruction` refuses.
+  std::string prompt_template;
   int64_t latent_h = 0;       // observation.latent_h
   int64_t latent_w = 0;       // observation.latent_w
   std::optional<CanvasConfig> canvas;  // observation.canvas; absent: images cannot be fed, only obs_latent

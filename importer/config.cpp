@@ -10,6 +10,7 @@
 #include <tuple>
 
 #include "base/error.h"
+#include "importer/prompt_template.h"
 #include "importer/strict_json.h"
 
 namespace wam {
@@ -264,9 +265,15 @@ ModelConfig parse(const json& root) {
          " (the action RoPE table)");
 
   const Fields context = top.object("context");
-  context.only({"text_len", "proprio_dim"});
+  context.only({"text_len", "proprio_dim", "prompt_template"});
   c.text_len = context.positive_int("text_len", kMaxTokens);
   c.proprio_dim = context.positive_int("proprio_dim");
+  if (context.has("prompt_template")) {
+    // What `wam run --instruction` formats the instruction into (runtime/text_cache.h); checked here so that a
+    // bad template fails at import, naming the field, not at the first call.
+    c.prompt_template = context.string("prompt_template");
+    with_context("context.prompt_template", [&] { check_prompt_template(c.prompt_template); });
+  }
   const Fields obs = top.object("observation");
   obs.only({"latent_h", "latent_w", "canvas"});
   c.latent_h = obs.positive_int("latent_h", kMaxTokens);
@@ -374,6 +381,8 @@ std::string config_to_json(const ModelConfig& c) {
   json action = expert(c.action);
   action["action_dim"] = c.action.action_dim;
   action["horizon"] = c.action.horizon;
+  json context = {{"text_len", c.text_len}, {"proprio_dim", c.proprio_dim}};
+  if (!c.prompt_template.empty()) context["prompt_template"] = c.prompt_template;
   json observation = {{"latent_h", c.latent_h}, {"latent_w", c.latent_w}};
   if (c.canvas) {
     json cameras = json::array();
@@ -388,7 +397,7 @@ std::string config_to_json(const ModelConfig& c) {
                {"family", c.family},
                {"video", video},
                {"action", action},
-               {"context", {{"text_len", c.text_len}, {"proprio_dim", c.proprio_dim}}},
+               {"context", context},
                {"observation", observation},
                {"schedule", {{"shift", c.shift}}},
                {"budgets", c.budgets}};

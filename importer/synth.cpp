@@ -12,6 +12,7 @@
 #include "graph/builders/fastwam.h"
 #include "importer/config.h"
 #include "importer/export.h"
+#include "importer/prompt_template.h"
 #include "importer/safetensors.h"
 
 namespace wam {
@@ -154,6 +155,7 @@ ModelConfig preset_config(const std::string& preset, const std::string& task) {
   c.action.action_dim = 14;
   c.proprio_dim = 14;
   c.shift = 5.0;
+  c.prompt_template = kFastWamPromptTemplate;  // upstream's, so that `wam run --instruction` formats as FastWAM does
   c.interval_gate = 0.5;
   for (int k = 1; k <= 10; ++k) c.budgets.push_back(k);
   c.scheduler.modalities = {"action"};

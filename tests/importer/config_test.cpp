@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "base/error.h"
+#include "importer/prompt_template.h"
 #include "importer/synth.h"
 #include "tests/test_util.h"
 
@@ -44,6 +45,7 @@ void expect_same(const ModelConfig& a, const ModelConfig& b) {
   EXPECT_EQ(a.action.horizon, b.action.horizon);
   EXPECT_EQ(a.text_len, b.text_len);
   EXPECT_EQ(a.proprio_dim, b.proprio_dim);
+  EXPECT_EQ(a.prompt_template, b.prompt_template);
   EXPECT_EQ(a.latent_h, b.latent_h);
   EXPECT_EQ(a.latent_w, b.latent_w);
   EXPECT_EQ(a.canvas, b.canvas);
@@ -437,6 +439,31 @@ TEST_F(ConfigTest, RejectsJsonThatIsNotAnObject) {
 // --- observation.canvas ----------------------------------------------------------------------------------
 
 // The tiny preset's canvas (robotwin layout at its 4 x 6 latent): 64 x 96, head 48 x 96 over wrists 16 x 48.
+// context.prompt_template (importer/prompt_template.h): optional, kept as written, checked at import.
+TEST_F(ConfigTest, PromptTemplateIsOptionalAndKeptAsWritten) {
+  EXPECT_EQ(parse(base_).prompt_template, kFastWamPromptTemplate);  // wam synth writes upstream's
+  base_["context"]["prompt_template"] = "{{literal}} then {task}, and {task} again";
+  const ModelConfig c = parse(base_);
+  EXPECT_EQ(c.prompt_template, "{{literal}} then {task}, and {task} again");
+  EXPECT_EQ(json::parse(config_to_json(c)), base_);
+  base_["context"].erase("prompt_template");
+  const ModelConfig none = parse(base_);
+  EXPECT_EQ(none.prompt_template, "");
+  EXPECT_FALSE(json::parse(config_to_json(none))["context"].contains("prompt_template"));
+}
+
+TEST_F(ConfigTest, RejectsBadPromptTemplates) {
+  EXPECT_REJECTED(j["context"]["prompt_template"] = 3, "context.prompt_template: expected a string, got 3");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "no field", "context.prompt_template: no {task} field");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "", "context.prompt_template: no {task} field");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "{task} in {place}",
+                  "context.prompt_template: field {place} at offset 10 is not {task}");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "{task!r}", "context.prompt_template: field {task!r} at offset 0");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "{} {task}", "context.prompt_template: field {} at offset 0");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "{task} }", "context.prompt_template: a single '}' at offset 7");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "{task} {", "context.prompt_template: the '{' at offset 7 has no closing '}'");
+}
+
 TEST_F(ConfigTest, CanvasParsesIntoItsMembers) {
   const json& canvas = base_["observation"]["canvas"];
   EXPECT_EQ(canvas, json::parse(R"({"height": 64, "width": 96, "resample": "pil-bilinear", "cameras": [
