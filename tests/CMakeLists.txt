@@ -45,6 +45,11 @@ wam_test(runtime_test
   SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp runtime/instruction_cache_test.cpp
   LIBS wam_runtime)
 
+# The text cache (runtime/text_cache.h) and the prompt template (importer/prompt_template.h).
+wam_test(text_cache_test
+  SOURCES runtime/text_cache_test.cpp
+  LIBS wam_text_cache)
+
 # `wam bench --plot`'s figure (tools/bench_plot.cpp, compiled in: it is part of the wam executable).
 wam_test(bench_plot_test
   SOURCES tools/bench_plot_test.cpp ${CMAKE_SOURCE_DIR}/tools/bench_plot.cpp
