@@ -50,6 +50,13 @@ wam_test(text_cache_test
   SOURCES runtime/text_cache_test.cpp
   LIBS wam_text_cache)
 
+# `wam run --instruction --text-cache` end to end: the real binary, against `--inputs` with the same text.
+wam_test(instruction_cli_test
+  SOURCES tools/instruction_test.cpp
+  LIBS wam_text_cache wam_runtime)
+add_dependencies(instruction_cli_test wam)
+target_compile_definitions(instruction_cli_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
 # `wam bench --plot`'s figure (tools/bench_plot.cpp, compiled in: it is part of the wam executable).
 wam_test(bench_plot_test
   SOURCES tools/bench_plot_test.cpp ${CMAKE_SOURCE_DIR}/tools/bench_plot.cpp

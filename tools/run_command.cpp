@@ -1,6 +1,7 @@
 #include <chrono>
 #include <iostream>
 #include <map>
+#include <optional>
 #include <set>
 #include <nlohmann/json.hpp>
 
@@ -9,6 +10,7 @@
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
 #include "runtime/reference_runner.h"
+#include "runtime/text_cache.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -16,7 +18,7 @@ namespace wam {
 Command add_run_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("run", "denoise one action chunk: a .wamb bundle on the engine, an export on the reference executor");
   struct Args {
-    std::string model, output, policy = "default", isa, trace;
+    std::string model, output, policy = "default", isa, trace, instruction, text_cache;
     std::vector<std::string> inputs;
     uint64_t seed = 0;
     int threads = ThreadPool::default_threads();
@@ -29,6 +31,11 @@ Command add_run_command(CLI::App& app) {
                   "input tensors (.safetensors); may be given more than once (e.g. text, then the observation), a name in "
                   "two files is an error; missing ones are generated from --seed");
   cmd->add_option("-o,--output", a->output, "output file (.safetensors)")->required();
+  CLI::Option* instruction_flag = cmd->add_option("--instruction", a->instruction,
+                  "the task in words, formatted into the model's context.prompt_template; its text embeddings come from "
+                  "--text-cache (instead of text / text_mask in --inputs)");
+  CLI::Option* text_cache_flag = cmd->add_option("--text-cache", a->text_cache,
+                  "directory of text-cache entries (scripts/embed-instructions, scripts/import-fastwam text --into)");
   cmd->add_option("--policy", a->policy,
                   "default | adaptive | fixed:K | gate (default: the model's own, adaptive, or fixed:K with its largest budget "
                   "for a model without a scheduler)")
@@ -43,7 +50,7 @@ Command add_run_command(CLI::App& app) {
   cmd->add_flag("--mlock", a->mlock, "lock the bundle's weights in memory (mlock) so they cannot be paged out");
   cmd->add_flag("--json", a->json, "print a JSON summary");
   cmd->add_option("--trace", a->trace, "profile the call (engine): write a Chrome trace JSON (Perfetto, chrome://tracing) here");
-  return {cmd, [a] {
+  return {cmd, [a, instruction_flag, text_cache_flag] {
     namespace fs = std::filesystem;
     if (fs::exists(a->output) && fs::is_directory(a->output)) fail(a->output, ": is a directory");
     const auto start = std::chrono::steady_clock::now();
@@ -82,6 +89,20 @@ Command add_run_command(CLI::App& app) {
         given_by[e.name] = path;
       }
     }
+    // --instruction: the instruction's text from the cache, as if given in --inputs (and written to the output
+    // with the generated inputs, so that `--inputs OUT` replays the call).
+    std::optional<TextCacheEntry> cached_text;
+    if (instruction_flag->count() || text_cache_flag->count()) {
+      if (!text_cache_flag->count()) fail("--instruction: needs --text-cache DIR, the directory of the instructions' text embeddings");
+      if (!instruction_flag->count()) fail("--text-cache: needs --instruction \"TASK\", the instruction to look up");
+      for (const char* name : {"text", "text_mask"})
+        if (auto it = given_by.find(name); it != given_by.end())
+          fail(it->second, ": tensor '", name, "' and --instruction both give the instruction's text; leave one out");
+      model_prompt(config, a->instruction);  // its errors name --instruction, the cache's --text-cache
+      cached_text = with_context("--text-cache", [&] { return read_text_cache(config, a->instruction, a->text_cache); });
+      given["text"] = cached_text->text;
+      given["text_mask"] = cached_text->text_mask;
+    }
     std::string inputs_label;
     for (const std::string& path : a->inputs) inputs_label += (inputs_label.empty() ? "" : ", ") + path;
     TensorMap generated;
@@ -103,7 +124,14 @@ Command add_run_command(CLI::App& app) {
 
     std::vector<std::pair<std::string, Tensor>> out = result.tensors();
     for (const auto& [name, t] : generated) out.emplace_back(name, t);  // so the run can be reproduced
-    write_safetensors(a->output, out, {{"policy", r.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}});
+    std::map<std::string, std::string> metadata = {{"policy", r.policy.name()}, {"executor", executor}, {"seed", std::to_string(a->seed)}};
+    if (cached_text) {
+      out.emplace_back("text", cached_text->text);
+      out.emplace_back("text_mask", cached_text->text_mask);
+      metadata["prompt"] = cached_text->prompt;
+      metadata["text_cache_entry"] = cached_text->path.filename().string();
+    }
+    write_safetensors(a->output, out, metadata);
 
     if (profiler) profiler->write_chrome_trace(a->trace);
     const double load_ms = std::chrono::duration<double, std::milli>(loaded - start).count();
@@ -116,6 +144,8 @@ Command add_run_command(CLI::App& app) {
                           {"prologue_ms", r.prologue_ms}, {"instruction_ms", r.instruction_ms}, {"scheduler_ms", r.scheduler_ms},
                           {"step_ms", r.step_ms}};
       for (const auto& [name, t] : generated) j["generated_inputs"].push_back(name);
+      if (cached_text)
+        j["instruction"] = {{"prompt", cached_text->prompt}, {"entry", cached_text->path.string()}, {"real_tokens", cached_text->real_tokens}};
       if (profiler) j["profile"] = profiler->summary();
       std::cout << j.dump(2) << "\n";
     } else {
@@ -126,6 +156,7 @@ Command add_run_command(CLI::App& app) {
       for (const auto& item : result.tensors()) names += (names.empty() ? "" : ", ") + item.first;
       std::cout << "; wrote " << names;
       if (!generated.empty()) std::cout << " and the generated inputs";
+      if (cached_text) std::cout << (generated.empty() ? " and" : ",") << " the instruction's text and text_mask";
       std::cout << " to " << a->output << "\n";
     }
     return 0;
