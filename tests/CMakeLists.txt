@@ -76,7 +76,8 @@ add_test(NAME goldens_reproducible
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
-# (tests/reference/make_release_fixture.py): every output rule and every refusal.
+# (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and
+# `wam run --instruction` on them.
 add_test(NAME import_fastwam
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_test.py --wam $<TARGET_FILE:wam>)
 set_tests_properties(import_fastwam PROPERTIES TIMEOUT 600)

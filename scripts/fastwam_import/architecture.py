@@ -11,6 +11,10 @@ import math
 from .common import Refusal, listed
 
 UPSTREAM = "FastWAM 45d8e14"  # the upstream commit these facts were read at (spec, first lines)
+# The prompt every instruction is formatted into, in training, deployment and the text cache alike (upstream's
+# DEFAULT_PROMPT, src/fastwam/datasets/lerobot/robot_video_dataset.py; not a training-config option): the export's
+# context.prompt_template, which `wam run --instruction` formats (docs/export-format.md).
+PROMPT_TEMPLATE = "A video recorded from a robot's point of view executing the following instruction: {task}"
 
 
 class Value:
@@ -431,7 +435,8 @@ def config_sections(arch):
         "family": "fastwam",
         "video": video,
         "action": action,
-        "context": {"text_len": v["context.text_len"], "proprio_dim": v["context.proprio_dim"]},
+        "context": {"text_len": v["context.text_len"], "proprio_dim": v["context.proprio_dim"],
+                    "prompt_template": PROMPT_TEMPLATE},
         "observation": {"latent_h": v["observation.latent_h"], "latent_w": v["observation.latent_w"]},
         "schedule": {"shift": v["schedule.shift"]},
         "budgets": list(BUDGETS),

@@ -21,8 +21,9 @@ import torch
 
 from .common import Refusal, human_bytes, log
 
-# Output dtypes: the safetensors name, the torch dtype the bytes are written as, the element size.
-DTYPES = {"bf16": ("BF16", torch.bfloat16, 2), "f32": ("F32", torch.float32, 4)}
+# Output dtypes: the safetensors name, the torch dtype the bytes are written as, the element size. u8: a text-cache
+# entry's text_mask (text_cache.py), whose file mixes dtypes (each Entry carries its own).
+DTYPES = {"bf16": ("BF16", torch.bfloat16, 2), "f32": ("F32", torch.float32, 4), "u8": ("U8", torch.uint8, 1)}
 SHARD_NAME = "model-{:05d}-of-{:05d}.safetensors"  # Hugging Face's shard names
 INDEX_NAME = "model.safetensors.index.json"
 
@@ -31,6 +32,7 @@ class Entry:
     def __init__(self, name, tensor, dtype):
         self.name = name
         self.tensor = tensor
+        self.dtype = dtype
         self.shape = list(tensor.shape)
         count = 1
         for d in self.shape:
@@ -64,7 +66,7 @@ def header_bytes(entries, dtype, metadata):
     for e in entries:
         if e.name in header:
             raise Refusal(f"tensor name {e.name!r} appears twice")
-        header[e.name] = {"dtype": DTYPES[dtype][0], "shape": e.shape, "data_offsets": [offset, offset + e.nbytes]}
+        header[e.name] = {"dtype": DTYPES[e.dtype][0], "shape": e.shape, "data_offsets": [offset, offset + e.nbytes]}
         offset += e.nbytes
     text = json.dumps(header, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
     text += b" " * ((-len(text)) % 8)
@@ -103,7 +105,7 @@ def write_file(path, entries, dtype, metadata, rounding, progress_every=None):
         with open(path, "xb") as f:
             f.write(header_bytes(entries, dtype, metadata))
             for e in entries:
-                arr = _raw(e.tensor, dtype, rounding, e.name)
+                arr = _raw(e.tensor, e.dtype, rounding, e.name)
                 if arr.nbytes != e.nbytes:
                     raise Refusal(f"tensor {e.name!r}: {arr.nbytes} bytes, expected {e.nbytes}")
                 if arr.nbytes:

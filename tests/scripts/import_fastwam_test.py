@@ -271,7 +271,8 @@ class ConversionTest(Base):
             "hidden_dim": a["hidden_dim"], "ffn_dim": a["ffn_dim"], "num_heads": a["num_heads"],
             "head_dim": a["attn_head_dim"], "num_layers": 2, "text_dim": a["text_dim"], "freq_dim": a["freq_dim"],
             "eps": 1e-6, "action_dim": t["action_dim"], "horizon": 32})
-        self.assertEqual(config["context"], {"text_len": fixture.TINY["text_len"], "proprio_dim": t["proprio_dim"]})
+        self.assertEqual(config["context"], {"text_len": fixture.TINY["text_len"], "proprio_dim": t["proprio_dim"],
+                                             "prompt_template": fixture.DEFAULT_PROMPT})
         self.assertEqual(config["observation"], {"latent_h": t["video_size"][0] // 16,
                                                  "latent_w": t["video_size"][1] // 16})
         self.assertEqual(config["schedule"], {"shift": 5.0})
@@ -844,6 +845,104 @@ class TextTest(Base):
                                 "--text-dim", 32], "refusing to overwrite an input")
 
 
+TASK = "put the red block in the basket"  # the fixture's text cache is of DEFAULT_PROMPT.format(task=TASK)
+
+
+class TextIntoTest(Base):
+    """`text --into DIR`: entries of the engine's text cache (runtime/text_cache.h), named by the prompt's hash."""
+
+    L, D = fixture.TINY["text_len"], fixture.TINY["video"]["text_dim"]
+
+    def into(self, caches, *extra, into=None):
+        into = into or os.path.join(os.path.dirname(self.out_dir()), "cache")
+        args = ["text", *caches, "--into", into, "--text-len", self.L, "--text-dim", self.D, *extra]
+        return into, args
+
+    def entry(self, prompt):
+        return f"{hashlib.sha256(prompt.encode('utf-8')).hexdigest()}.t5_len{self.L}.wan22ti2v5b.safetensors"
+
+    def test_entry_from_the_fixture_cache(self):
+        cache = self.fx["robotwin"].paths["text_cache"]
+        prompt = fixture.DEFAULT_PROMPT.format(task=TASK)
+        for extra, stored in (([], None), (["--instruction", TASK], prompt), (["--prompt", prompt], prompt)):
+            with self.subTest(extra=extra):
+                into, args = self.into([cache], *extra, *inspect_args())
+                self.convert_ok(args)
+                self.assertEqual(os.listdir(into), [self.entry(prompt)], "one entry, named by the prompt's sha256")
+                path = os.path.join(into, self.entry(prompt))
+                header, metadata, _ = safetensors_io.read_header(path)
+                self.assertEqual({k: (v["dtype"], v["shape"]) for k, v in header.items()},
+                                 {"text": ("BF16", [self.L, self.D]), "text_mask": ("U8", [self.L])})
+                tensors, _ = safetensors_io.read(path, bf16="bits")
+                payload = torch.load(cache, weights_only=True)
+                mask = payload["mask"].numpy()
+                bits = payload["context"].view(torch.int16).numpy().view(np.uint16)
+                self.assertTrue(np.array_equal(tensors["text"][mask], bits[mask]), "real rows: the cache's bf16 bits")
+                self.assertTrue(np.all(tensors["text"][~mask] == 0), "pad rows zeroed")
+                self.assertTrue(np.array_equal(tensors["text_mask"], mask.astype(np.uint8)), "the tokenizer's mask")
+                self.assertEqual(metadata["prompt_sha256"], hashlib.sha256(prompt.encode("utf-8")).hexdigest())
+                self.assertEqual(metadata.get("prompt"), stored)
+                self.assertEqual(metadata["cache_sha256"], sha256(cache))
+                self.assertEqual(leftovers(into), [])
+
+    def test_several_files_and_force(self):
+        prompts = [fixture.DEFAULT_PROMPT.format(task=t) for t in ("open the drawer", "close the drawer")]
+        parent = tempfile.mkdtemp(dir=self.tmp, prefix="many.")
+        caches = []
+        for i, prompt in enumerate(prompts):
+            caches.append(os.path.join(parent, fixture.text_cache_name(prompt, self.L)))
+            torch.save(fixture.make_text_cache(seed=10 + i, real_tokens=3 + i), caches[-1])
+        into, args = self.into(caches, "--instruction", "close the drawer", "--no-inspect")
+        self.convert_ok(args)
+        self.assertEqual(sorted(os.listdir(into)), sorted(self.entry(p) for p in prompts))
+        _, meta, _ = safetensors_io.read_header(os.path.join(into, self.entry(prompts[1])))
+        self.assertEqual(meta["prompt"], prompts[1])
+        _, meta, _ = safetensors_io.read_header(os.path.join(into, self.entry(prompts[0])))
+        self.assertNotIn("prompt", meta)
+        before = sha256(os.path.join(into, self.entry(prompts[0])))
+        # Never overwritten without --force, and a refusal writes nothing at all.
+        self.assertRefused(args, "--into", self.entry(prompts[0]), "already exists", "--force")
+        self.assertEqual(sha256(os.path.join(into, self.entry(prompts[0]))), before)
+        self.convert_ok(args + ["--force"])
+        self.assertEqual(leftovers(into), [])
+
+    def test_refusals(self):
+        cache = self.fx["robotwin"].paths["text_cache"]
+        into, _ = self.into([cache])
+        wrong = fixture.DEFAULT_PROMPT.format(task="another task")
+        renamed = os.path.join(tempfile.mkdtemp(dir=self.tmp, prefix="renamed."), "text.pt")
+        shutil.copy(cache, renamed)
+        other_encoder = os.path.join(os.path.dirname(renamed), os.path.basename(cache).replace("wan22ti2v5b", "t5xxl"))
+        shutil.copy(cache, other_encoder)
+        cases = (
+            (["--instruction", "another task"], [cache], [f"prompt {wrong!r}", "which no input file is named by"]),
+            (["--template", "{task}"], [cache], ["--template: formats --instruction, and none was given"]),
+            (["--instruction", TASK, "--template", "{task} {x}"], [cache], ["field {x} is not {task}"]),
+            (["--instruction", ""], [cache], ["--instruction: empty"]),
+            ([], [renamed], [renamed, "not named as upstream names its cache files", "--prompt"]),
+            ([], [other_encoder], ["text encoder 't5xxl', not 'wan22ti2v5b'"]),
+            ([], [cache, cache], ["of the same prompt"]),
+        )
+        for extra, caches, fragments in cases:
+            with self.subTest(extra=extra, caches=caches):
+                _, args = self.into(caches, *extra, "--no-inspect", into=into)
+                self.assertRefused(args, *fragments)
+                self.assertFalse(os.path.exists(into), "a refusal must not even make the directory")
+        self.assertRefused(["text", cache, "--into", into, "--no-inspect"], "named for t5_len16, but --text-len is 128")
+        self.assertRefused(["text", renamed, "--into", into, "--instruction", TASK, "--no-inspect"],
+                           "context: shape [16, 32], expected [128, 4096]")
+        with self.subTest("renamed file with its prompt"):
+            _, args = self.into([renamed], "--instruction", TASK, "--no-inspect", into=into)
+            _, _, err = run(args)
+            self.assertIn("does not carry its prompt's hash", err)
+            self.assertEqual(os.listdir(into), [self.entry(fixture.DEFAULT_PROMPT.format(task=TASK))])
+        with self.subTest("-o takes one file and no prompt"):
+            out = os.path.join(self.tmp, "t.safetensors")
+            self.assertRefused(["text", cache, cache, "-o", out, "--no-inspect"], "-o writes one input file")
+            self.assertRefused(["text", cache, "-o", out, "--instruction", TASK, "--no-inspect"], "--instruction: only with --into")
+            self.assertRefused(["text", cache, "--no-inspect"], "one of the arguments -o/--output --into is required")
+
+
 class EngineTest(Base):
     """The engine itself on the converted teacher: `wam inspect` accepts it and the reference executor runs it."""
 
@@ -868,6 +967,31 @@ class EngineTest(Base):
                 action = tensors["action"]
                 self.assertEqual(action.shape, (32, fixture.TASKS[task]["action_dim"]))
                 self.assertTrue(np.all(np.isfinite(action)))
+
+    def test_instruction_from_the_cache_equals_the_text_input(self):
+        """`wam run --instruction TASK --text-cache DIR` (an entry from --into) is the call `--inputs TEXT` (from -o)
+        makes, bit for bit: both feed upstream's zeroed pads and all-ones mask."""
+        fx = self.fx["robotwin"]
+        export = self.out_dir()
+        self.convert_ok(fx.args(export, "--no-inspect"))
+        parent = os.path.dirname(export)
+        cache, text, into = fx.paths["text_cache"], os.path.join(parent, "text.safetensors"), os.path.join(parent, "c")
+        L, D = fixture.TINY["text_len"], fixture.TINY["video"]["text_dim"]
+        self.convert_ok(["text", cache, "-o", text, "--text-len", L, "--text-dim", D, "--no-inspect"])
+        self.convert_ok(["text", cache, "--into", into, "--text-len", L, "--text-dim", D, "--no-inspect"])
+        outs = []
+        for name, args in (("a", ["--inputs", text]), ("b", ["--instruction", TASK, "--text-cache", into])):
+            outs.append(os.path.join(parent, f"{name}.safetensors"))
+            r = subprocess.run([find_wam(), "run", export, "--policy", "fixed:2", "--seed", "4", "-o", outs[-1], *args],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            self.assertEqual(r.returncode, 0, r.stderr)
+        a, b = (safetensors_io.read(o)[0] for o in outs)
+        for key in ("action", "action_normalized", "preview"):
+            self.assertTrue(np.array_equal(a[key], b[key]), f"{key} differs")
+        fed = safetensors_io.read(text)[0]
+        self.assertTrue(np.array_equal(b["text"], fed["text"]), "the output's text is what -o converts")
+        self.assertTrue(np.array_equal(b["text_mask"], np.ones(L, np.uint8)), "fed with upstream's all-ones mask")
+        self.assertTrue(np.all(b["text"][5:] == 0) and np.any(b["text"][:5] != 0))  # the fixture's 5 real tokens
 
 
 def _umask():
