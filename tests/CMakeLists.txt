@@ -82,6 +82,12 @@ add_test(NAME import_fastwam
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_test.py --wam $<TARGET_FILE:wam>)
 set_tests_properties(import_fastwam PROPERTIES TIMEOUT 600)
 
+# scripts/embed-instructions up to the model (which is not here): prompts, hashes and entry names, refusals, and
+# that every missing piece (transformers, FastWAM, the model files) is named.
+add_test(NAME embed_instructions
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/embed_instructions_test.py)
+set_tests_properties(embed_instructions PROPERTIES TIMEOUT 300)
+
 # The released checkpoints end to end: a tiny checkpoint in upstream's layout through scripts/import-fastwam,
 # wam convert and wam run --policy fixed:K (K = 1, 2, 4, 10; RoboTwin and LIBERO), against an independent
 # PyTorch implementation of upstream's infer_action (tests/reference/upstream_fastwam.py).
