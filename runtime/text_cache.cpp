@@ -126,8 +126,9 @@ TextCacheEntry read_text_cache(const ModelConfig& config, const std::string& ins
     // The scripts' defaults are the release's 128 x 4096; other sizes are spelt out.
     const std::string len = config.text_len == 128 ? "" : cat(" --text-len ", config.text_len);
     const std::string dim = config.action.text_dim == 4096 ? "" : cat(" --text-dim ", config.action.text_dim);
+    const std::string tmpl = config.prompt_template == kFastWamPromptTemplate ? "" : " --template " + shell_word(config.prompt_template);
     fail(dir.string(), ": no entry for the prompt ", shown(prompt), " (expected ", name, "); compute it with "
-         "scripts/embed-instructions --into ", shell_word(dir.string()), " --instruction ", shell_word(instruction), len,
+         "scripts/embed-instructions --into ", shell_word(dir.string()), " --instruction ", shell_word(instruction), tmpl, len,
          " ..., or convert upstream's cache file ", upstream, " with scripts/import-fastwam text ", upstream, " --into ",
          shell_word(dir.string()), len, dim);
   }

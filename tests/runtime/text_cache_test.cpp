@@ -187,7 +187,11 @@ TEST_F(TextCacheEntryTest, AMissingEntrySaysWhatToRun) {
                            "scripts/embed-instructions --into '" + dir.path().string() + "' --instruction '" + instruction + "' --text-len 8",
                            "scripts/import-fastwam text " + hash + ".t5_len8.wan22ti2v5b.pt --into '" + dir.path().string() +
                                "' --text-len 8 --text-dim 32"}));
-  // The shell words survive quotes in the instruction.
+  // Another template than upstream's is passed on; the shell words survive quotes in the instruction.
+  ModelConfig other = c;
+  other.prompt_template = "Do {task}.";
+  EXPECT_TRUE(throws_with([&] { read_text_cache(other, instruction, dir.path()); },
+                          {"--instruction '" + instruction + "' --template 'Do {task}.' --text-len 8"}));
   EXPECT_TRUE(throws_with([&] { read_text_cache(c, "it's", dir.path()); }, {"--instruction 'it'\\''s'"}));
   EXPECT_TRUE(throws_with([&] { read_text_cache(c, instruction, dir.path() / "none"); }, {"none: no such directory"}));
   write(good(), dir.path() / "file");
