@@ -53,6 +53,10 @@ Command add_run_command(CLI::App& app) {
   return {cmd, [a, instruction_flag, text_cache_flag] {
     namespace fs = std::filesystem;
     if (fs::exists(a->output) && fs::is_directory(a->output)) fail(a->output, ": is a directory");
+    // Before the model loads (a bundle can take seconds): the two flags of the text cache come together.
+    if (instruction_flag->count() && !text_cache_flag->count())
+      fail("--instruction: needs --text-cache DIR, the directory of the instructions' text embeddings");
+    if (text_cache_flag->count() && !instruction_flag->count()) fail("--text-cache: needs --instruction \"TASK\", the instruction to look up");
     const auto start = std::chrono::steady_clock::now();
     const bool bundle = fs::is_regular_file(a->model);
     if (bundle && (a->reference || a->teacher))
@@ -92,9 +96,7 @@ Command add_run_command(CLI::App& app) {
     // --instruction: the instruction's text from the cache, as if given in --inputs (and written to the output
     // with the generated inputs, so that `--inputs OUT` replays the call).
     std::optional<TextCacheEntry> cached_text;
-    if (instruction_flag->count() || text_cache_flag->count()) {
-      if (!text_cache_flag->count()) fail("--instruction: needs --text-cache DIR, the directory of the instructions' text embeddings");
-      if (!instruction_flag->count()) fail("--text-cache: needs --instruction \"TASK\", the instruction to look up");
+    if (instruction_flag->count()) {
       for (const char* name : {"text", "text_mask"})
         if (auto it = given_by.find(name); it != given_by.end())
           fail(it->second, ": tensor '", name, "' and --instruction both give the instruction's text; leave one out");
