@@ -45,6 +45,18 @@ wam_test(runtime_test
   SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp runtime/instruction_cache_test.cpp
   LIBS wam_runtime)
 
+# The text cache (runtime/text_cache.h) and the prompt template (importer/prompt_template.h).
+wam_test(text_cache_test
+  SOURCES runtime/text_cache_test.cpp
+  LIBS wam_text_cache)
+
+# `wam run --instruction --text-cache` end to end: the real binary, against `--inputs` with the same text.
+wam_test(instruction_cli_test
+  SOURCES tools/instruction_test.cpp
+  LIBS wam_text_cache wam_runtime)
+add_dependencies(instruction_cli_test wam)
+target_compile_definitions(instruction_cli_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
 # `wam bench --plot`'s figure (tools/bench_plot.cpp, compiled in: it is part of the wam executable).
 wam_test(bench_plot_test
   SOURCES tools/bench_plot_test.cpp ${CMAKE_SOURCE_DIR}/tools/bench_plot.cpp
@@ -64,10 +76,17 @@ add_test(NAME goldens_reproducible
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
-# (tests/reference/make_release_fixture.py): every output rule and every refusal.
+# (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and
+# `wam run --instruction` on them.
 add_test(NAME import_fastwam
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_test.py --wam $<TARGET_FILE:wam>)
 set_tests_properties(import_fastwam PROPERTIES TIMEOUT 600)
+
+# scripts/embed-instructions up to the model (which is not here): prompts, hashes and entry names, refusals, and
+# that every missing piece (transformers, FastWAM, the model files) is named.
+add_test(NAME embed_instructions
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/embed_instructions_test.py)
+set_tests_properties(embed_instructions PROPERTIES TIMEOUT 300)
 
 # The released checkpoints end to end: a tiny checkpoint in upstream's layout through scripts/import-fastwam,
 # wam convert and wam run --policy fixed:K (K = 1, 2, 4, 10; RoboTwin and LIBERO), against an independent
