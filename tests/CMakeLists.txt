@@ -88,6 +88,13 @@ add_test(NAME canvas_pil_exact
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/canvas_test.py --wam $<TARGET_FILE:wam> --probe $<TARGET_FILE:pil_resize_probe>)
 set_tests_properties(canvas_pil_exact PROPERTIES TIMEOUT 600)
 
+# Camera images to obs_latent (issue 21): `wam convert --vae`, `wam encode` and `wam run --images` on tiny exports of
+# both tasks, against upstream's Pillow canvas and upstream's Wan2.2 VAE encoder restated in float64
+# (tests/reference/upstream_wan_vae.py), the errors, and the replay of a `wam run --images` output.
+add_test(NAME vae_end_to_end
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/vae_end_to_end_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(vae_end_to_end PROPERTIES TIMEOUT 600)
+
 wam_test(plan_test
   SOURCES engine/plan_test.cpp
   LIBS wam_runtime)
