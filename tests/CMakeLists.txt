@@ -69,6 +69,12 @@ add_test(NAME import_fastwam
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_test.py --wam $<TARGET_FILE:wam>)
 set_tests_properties(import_fastwam PROPERTIES TIMEOUT 600)
 
+# scripts/import-fastwam vae (docs/import-fastwam.md): Wan2.2_VAE.pth state dicts in upstream's layouts into the
+# safetensors file `wam convert --vae` reads; every refusal.
+add_test(NAME import_fastwam_vae
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_vae_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(import_fastwam_vae PROPERTIES TIMEOUT 600)
+
 # The released checkpoints end to end: a tiny checkpoint in upstream's layout through scripts/import-fastwam,
 # wam convert and wam run --policy fixed:K (K = 1, 2, 4, 10; RoboTwin and LIBERO), against an independent
 # PyTorch implementation of upstream's infer_action (tests/reference/upstream_fastwam.py).
