@@ -9,6 +9,8 @@ One idea per module:
   safetensors_out.py the streaming safetensors writer and the HF shard plan
   output.py          atomic output (a temporary sibling renamed into place) and the --force rule
   text_cache.py      the `text` subcommand: a training text cache into the engine's `text` input (spec 1.4)
+  vae.py             the Wan2.2 VAE: config.json's observation.encoder / latent_mean / latent_std, and the `vae`
+                     subcommand (Wan2.2_VAE.pth into the encoder safetensors `wam convert --vae` reads)
   wam_check.py       finding `wam` and running `wam inspect` on the result
 
 "spec" is ../shared/specs/fastwam-release.md (upstream FastWAM at 45d8e14).

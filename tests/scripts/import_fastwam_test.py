@@ -42,6 +42,7 @@ sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
 import make_release_fixture as fixture  # noqa: E402
 import safetensors_io  # noqa: E402
+import upstream_wan_vae  # noqa: E402
 
 WAM = None  # set in __main__
 
@@ -343,8 +344,10 @@ class ConversionTest(Base):
                         stdout, err = self.convert_ok(fx.args(out, *extra, *inspect_args()), real)
                         for stage in ("stats:", "loading", "validated 139 tensors", "writing", "done:"):
                             self.assertIn(stage, err)
-                        # The fixture's small video_size is not the task's deployment canvas (test_canvas).
+                        # The fixture's small video_size is not the task's deployment canvas (test_canvas), and its
+                        # 16 latent channels are not the Wan2.2 VAE's 48 (test_wan22_latent_fields).
                         self.assertIn("observation.canvas: none (the ", err)
+                        self.assertIn("observation.encoder: none (video.in_dim is 16, not the 48 channels", err)
                         self.check_export(fx, out, dtype, sharded, stdout)
                         self.assertEqual(leftovers(os.path.dirname(out)), [])
 
@@ -410,6 +413,40 @@ class ConversionTest(Base):
                     want = payload["mot"][name].to(torch.bfloat16).view(torch.int16).numpy().view(np.uint16)
                     self.assertTrue(np.array_equal(tensors[name], want))
                     self.assertIn("137 tensors rounded to bf16", err)
+
+    def test_wan22_latent_fields(self):
+        """A 48-channel model (the Wan2.2 VAE's latent, as the releases): config.json's observation gains encoder
+        "wan2.2-vae" and upstream's 48 latent_mean / latent_std literals (WanVideoVAE38.__init__, restated in
+        tests/reference/upstream_wan_vae.py); `wam inspect` must accept them."""
+        fx = self.fx["robotwin"]
+        payload = copy.copy(fx.payload)
+        mot = collections.OrderedDict(fx.payload["mot"])
+        gen = torch.Generator().manual_seed(11)
+        for name, shape in (("mixtures.video.patch_embedding.weight", (64, 48, 1, 2, 2)),
+                            ("mixtures.video.head.head.weight", (48 * 4, 64)),
+                            ("mixtures.video.head.head.bias", (48 * 4,))):
+            mot[name] = (0.1 * torch.randn(shape, generator=gen)).to(torch.bfloat16)
+        payload["mot"] = mot
+        ckpt = self.write_checkpoint(payload)
+
+        def wide(c):
+            c["model"]["video_dit_config"].update(in_dim=48, out_dim=48)
+        cfg = self.write_config("robotwin", wide)
+        for inspect in ([], inspect_args()):
+            with self.subTest(inspect=inspect or ["--no-inspect"]):
+                out = self.out_dir()
+                _, err = self.convert_ok([ckpt, "--stats", fx.stats, "--config", cfg, "-o", out] +
+                                         (inspect or ["--no-inspect"]))
+                self.assertIn("observation.encoder: wan2.2-vae, latent_mean / latent_std of upstream's WanVideoVAE38 "
+                              "(48 channels)", err)
+                with open(os.path.join(out, "config.json")) as f:
+                    config = json.load(f)
+                obs = config["observation"]
+                self.assertEqual(list(obs), ["latent_h", "latent_w", "encoder", "latent_mean", "latent_std"])
+                self.assertEqual(obs["encoder"], "wan2.2-vae")
+                self.assertEqual(obs["latent_mean"], upstream_wan_vae.LATENT_MEAN)
+                self.assertEqual(obs["latent_std"], upstream_wan_vae.LATENT_STD)
+                self.assertEqual(config["video"]["in_dim"], 48)
 
     def test_step_none(self):
         fx = self.fx["robotwin"]
@@ -762,6 +799,23 @@ class TaskPresetTest(unittest.TestCase):
             config = architecture.config_sections(arch)
             self.assertNotIn("interval", config)
             self.assertEqual(config["observation"], {"latent_h": h, "latent_w": w})
+
+    def test_encoder_fields(self):
+        """observation.encoder / latent_mean / latent_std for the released in_dim 48 (../shared/specs/pixels.md 1.2,
+        upstream WanVideoVAE38.__init__ l.1360-1375, restated independently in tests/reference/upstream_wan_vae.py);
+        none for another in_dim."""
+        from fastwam_import import architecture, vae
+        for task in ("robotwin", "libero"):
+            in_dim = architecture.config_sections(architecture.resolve(task, None))["video"]["in_dim"]
+            fields, why_not = vae.observation_fields(in_dim)
+            self.assertIsNone(why_not)
+            self.assertEqual(fields, {"encoder": "wan2.2-vae", "latent_mean": upstream_wan_vae.LATENT_MEAN,
+                                      "latent_std": upstream_wan_vae.LATENT_STD})
+            self.assertEqual((len(fields["latent_mean"]), len(fields["latent_std"])), (48, 48))
+            self.assertTrue(all(s > 0 for s in fields["latent_std"]))
+        fields, why_not = vae.observation_fields(16)
+        self.assertIsNone(fields)
+        self.assertIn("feed obs_latent", why_not)
 
     def test_canvas(self):
         """observation.canvas per task, every number from ../shared/specs/pixels.md section 2 (upstream's
