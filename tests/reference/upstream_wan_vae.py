@@ -344,7 +344,8 @@ def encode_image(model, pixels, mean, std):
     """FastWAM's one-image call: pixels [3, H, W] (numpy or tensor) -> obs_latent [z, 1, H/16, W/16], computed in
     the model's dtype; mean/std are the z-value lists (latent_mean / latent_std)."""
     dtype = next(model.parameters()).dtype
-    x = torch.as_tensor(np.asarray(pixels)).to(dtype)[None, :, None]  # [1, 3, 1, H, W]
+    x = (pixels if isinstance(pixels, torch.Tensor) else torch.as_tensor(np.asarray(pixels)))
+    x = x.to(dtype)[None, :, None]  # [1, 3, 1, H, W]
     with torch.no_grad():
         return model.encode(x, latent_scale(mean, std))[0]
 
@@ -428,7 +429,7 @@ def encode_2d(pixels, sd, mean, std):
     checkpoint's, unprefixed; every 3x3x3 kernel as W[:, :, 2], 1x1x1 as a matrix). Computed in sd's dtype."""
     w = lambda name: sd[name]
     dtype = sd["encoder.conv1.weight"].dtype
-    p = torch.as_tensor(np.asarray(pixels)).to(dtype)
+    p = (pixels if isinstance(pixels, torch.Tensor) else torch.as_tensor(np.asarray(pixels))).to(dtype)
 
     def rs(x, g):  # over channels: x / max(||x||, 1e-12) * sqrt(C) * g[c]
         norm = torch.sqrt((x * x).sum(dim=0, keepdim=True)).clamp_min(1e-12)
