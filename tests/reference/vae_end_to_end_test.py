@@ -39,7 +39,9 @@ width, each conv adds ~2^-9 relative rounding and some 25 of them chain). The ba
 those worst cases, to leave room for the engine rounding at other points than the emulation; this test prints the
 emulation's figure beside the engine's for every case. Elementwise-relative bars do not fit bf16: a latent value
 near 0 carries the absolute error of the activations it came from (the emulation's worst |a - b| / |b| over
-|b| > 0.5 is 0.056).
+|b| > 0.5 is 0.056). First run against the engine (the integrator's build of 2026-12-22): fp32 bundles at most 0.24
+of the fp32 bar; bf16 bundles at most 0.0089 max|b| and a relative L2 of 0.0087, beside the emulation's 0.0100 /
+0.0099 on the same cases; 239 checks in 44 s.
 
 Exit 0 when every check passed; the last line is `N passed, M failed`.
 """
