@@ -88,6 +88,12 @@ add_test(NAME embed_instructions
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/embed_instructions_test.py)
 set_tests_properties(embed_instructions PROPERTIES TIMEOUT 300)
 
+# scripts/import-fastwam vae (docs/import-fastwam.md): Wan2.2_VAE.pth state dicts in upstream's layouts into the
+# safetensors file `wam convert --vae` reads; every refusal.
+add_test(NAME import_fastwam_vae
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/import_fastwam_vae_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(import_fastwam_vae PROPERTIES TIMEOUT 600)
+
 # The released checkpoints end to end: a tiny checkpoint in upstream's layout through scripts/import-fastwam,
 # wam convert and wam run --policy fixed:K (K = 1, 2, 4, 10; RoboTwin and LIBERO), against an independent
 # PyTorch implementation of upstream's infer_action (tests/reference/upstream_fastwam.py).
@@ -106,6 +112,13 @@ target_link_libraries(pil_resize_probe PRIVATE wam_runtime)
 add_test(NAME canvas_pil_exact
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/canvas_test.py --wam $<TARGET_FILE:wam> --probe $<TARGET_FILE:pil_resize_probe>)
 set_tests_properties(canvas_pil_exact PROPERTIES TIMEOUT 600)
+
+# Camera images to obs_latent (issue 21): `wam convert --vae`, `wam encode` and `wam run --images` on tiny exports of
+# both tasks, against upstream's Pillow canvas and upstream's Wan2.2 VAE encoder restated in float64
+# (tests/reference/upstream_wan_vae.py), the errors, and the replay of a `wam run --images` output.
+add_test(NAME vae_end_to_end
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/vae_end_to_end_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(vae_end_to_end PROPERTIES TIMEOUT 600)
 
 wam_test(plan_test
   SOURCES engine/plan_test.cpp
