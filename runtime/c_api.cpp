@@ -8,6 +8,8 @@
 // then the action's values -> VALUE.
 #include "wam/wam.h"
 
+#include <cstddef>
+
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -29,6 +31,7 @@
 struct wam_model {
   std::shared_ptr<const wam::Model> model;
   std::vector<const char*> modalities;  // c_str() of model->info().modalities
+  std::vector<const char*> cameras;     // and of its cameras
 };
 
 struct wam_session {
@@ -104,6 +107,12 @@ std::span<T> view(T* data, size_t count, const char* name) {
   return data ? std::span<T>(data, count) : std::span<T>();
 }
 
+// The C frame is the C++ one, field for field, so the images pass as they are.
+static_assert(sizeof(wam_camera_image) == sizeof(wam::CameraImage) && offsetof(wam_camera_image, rgb) == offsetof(wam::CameraImage, rgb) &&
+              offsetof(wam_camera_image, height) == offsetof(wam::CameraImage, height) &&
+              offsetof(wam_camera_image, width) == offsetof(wam::CameraImage, width) &&
+              offsetof(wam_camera_image, row_stride) == offsetof(wam::CameraImage, row_stride));
+
 wam::Inputs to_inputs(const wam_inputs& in) {
   wam::Inputs v;
   v.noise = view(in.noise, in.noise_count, "noise");
@@ -114,6 +123,8 @@ wam::Inputs to_inputs(const wam_inputs& in) {
   v.frames = view(in.frames, in.frames_count, "frames");
   v.frame_height = in.frame_height;
   v.frame_width = in.frame_width;
+  const auto images = view(in.images, in.image_count, "images");
+  v.images = {reinterpret_cast<const wam::CameraImage*>(images.data()), images.size()};
   return v;
 }
 
@@ -124,6 +135,8 @@ void to_outputs(const wam_outputs& out, wam::Outputs& v) {
   v.preview = view(out.preview, out.preview_count, "preview");
   v.risk = view(out.risk, out.risk_count, "risk");
   v.benefit = view(out.benefit, out.benefit_count, "benefit");
+  v.canvas = view(out.canvas, out.canvas_count, "canvas");
+  v.obs_latent = view(out.obs_latent, out.obs_latent_count, "obs_latent (output)");
 }
 
 wam::RunOptions to_options(const wam_run_options* options) {
@@ -167,6 +180,7 @@ wam_status load_model(const char* function, const char* path, const wam_model_op
     // is a RESOURCE status, and the model it leaves is freed (munmap), so nothing stays locked.
     if (in.lock_weights) as(WAM_ERROR_RESOURCE, [&] { model->model->engine().bundle().lock(); });
     for (const std::string& m : model->model->info().modalities) model->modalities.push_back(m.c_str());
+    for (const std::string& c : model->model->info().cameras) model->cameras.push_back(c.c_str());
     *out = model.release();
   });
 }
@@ -234,6 +248,11 @@ wam_status wam_model_get_info(const wam_model* model, wam_model_info* info) {
     info->has_scheduler = m.has_scheduler ? 1 : 0;
     info->teacher_only = m.teacher_only ? 1 : 0;
     info->default_policy = m.default_policy.c_str();
+    info->has_encoder = m.has_encoder ? 1 : 0;
+    info->canvas_height = m.canvas_height;
+    info->canvas_width = m.canvas_width;
+    info->camera_count = model->cameras.size();
+    info->cameras = model->cameras.data();
   });
 }
 
@@ -274,6 +293,8 @@ wam_status wam_session_run(wam_session* session, const wam_inputs* inputs, wam_o
     outputs->instruction_ms = out.instruction_ms;
     outputs->scheduler_ms = out.scheduler_ms;
     outputs->call_ms = out.call_ms;
+    outputs->canvas_ms = out.canvas_ms;
+    outputs->encoder_ms = out.encoder_ms;
   });
 }
 

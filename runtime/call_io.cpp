@@ -136,7 +136,24 @@ void check_call(const ModelConfig& c, const Inputs& in, const Outputs& out, cons
   check_size("text", in.text.size(), c.text_len * c.action.text_dim, "floats [text_len, text_dim]");
   if (!in.text_mask.empty()) check_size("text_mask", in.text_mask.size(), c.text_len, "bytes [text_len]");
   check_size("state", in.state.size(), c.proprio_dim, "floats [proprio_dim]");
-  check_size("obs_latent", in.obs_latent.size(), c.video.in_dim * c.latent_h * c.latent_w, "floats [in_dim, 1, latent_h, latent_w]");
+  const int64_t latent = c.video.in_dim * c.latent_h * c.latent_w;
+  if (in.images.empty()) {
+    check_size("obs_latent", in.obs_latent.size(), latent, "floats [in_dim, 1, latent_h, latent_w]");
+  } else {
+    // Camera images instead of the latent (a model with an encoder; the session checks that it has one).
+    if (!in.obs_latent.empty()) fail("obs_latent: given as well as camera images (give one or the other)");
+    for (size_t i = 0; i < in.images.size(); ++i) {
+      const CameraImage& m = in.images[i];
+      if (!m.rgb || m.height < 1 || m.width < 1 || m.row_stride < 3 * m.width)
+        fail("images[", i, "]: ", m.rgb ? "" : "NULL pixels, ", m.height, " x ", m.width, " with rows ", m.row_stride,
+             " bytes apart (expected a positive size and rows of at least 3 x width bytes)");
+    }
+  }
+  if (!out.canvas.empty()) {
+    if (!c.canvas) fail("canvas: this model has no observation.canvas");
+    check_size("canvas", out.canvas.size(), c.canvas->height * c.canvas->width * 3, "bytes [canvas height, width, 3]");
+  }
+  if (!out.obs_latent.empty()) check_size("obs_latent (output)", out.obs_latent.size(), latent, "floats [in_dim, 1, latent_h, latent_w]");
   if (!in.frames.empty() || in.frame_height || in.frame_width) {
     if (in.frame_height < 1 || in.frame_width < 1) fail("frames: frame_height and frame_width must be positive, got ", in.frame_height, " x ", in.frame_width);
     check_size("frames", in.frames.size(), 3 * in.frame_height * in.frame_width * 3, "bytes [3, frame_height, frame_width, 3]");

@@ -127,15 +127,10 @@ void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions
       runner_->run(inputs, outputs, options);
     } else {
       // The images' latent first, then the call on it: the same call as with that latent given.
-      if (!inputs.obs_latent.empty()) fail("obs_latent: given as well as camera images (give one or the other)");
-      const ModelConfig& c = config();
+      model_->encoder();  // names --vae for a bundle without one
+      check_call(config(), inputs, outputs, options);
       image_views_.clear();
       for (const CameraImage& image : inputs.images) image_views_.push_back({image.rgb, image.height, image.width, image.row_stride});
-      const size_t canvas_bytes = canvas_.size();
-      if (!outputs.canvas.empty() && outputs.canvas.size() != canvas_bytes)
-        fail("canvas: ", outputs.canvas.size(), " bytes, expected ", canvas_bytes, " (", c.canvas->height, " x ", c.canvas->width, " x 3)");
-      if (!outputs.obs_latent.empty() && outputs.obs_latent.size() != obs_latent_.size())
-        fail("obs_latent (output): ", outputs.obs_latent.size(), " values, expected ", obs_latent_.size());
       encode(image_views_, outputs.canvas.empty() ? canvas_.data() : outputs.canvas.data(), obs_latent_.data(), &outputs.canvas_ms,
              &outputs.encoder_ms);
       if (!outputs.obs_latent.empty()) std::copy(obs_latent_.begin(), obs_latent_.end(), outputs.obs_latent.begin());

@@ -59,6 +59,10 @@ typedef struct wam_model_info {
   int has_scheduler;                            /* 1: the "adaptive" policy can run */
   int teacher_only;                             /* 1: the base model alone (no interval branch, no scheduler) */
   const char* default_policy;                   /* what a NULL policy runs: "adaptive", or "fixed:K" without a scheduler */
+  int has_encoder;                              /* 1: camera images can replace obs_latent (wam_inputs.images) */
+  int64_t canvas_height, canvas_width;          /* the canvas the images make (0 without one) */
+  size_t camera_count;                          /* the images, in this order (observation.canvas.cameras) */
+  const char* const* cameras;
 } wam_model_info;
 
 /* Maps and validates the bundle (.wamb) at `path` and binds the kernels. `isa`: NULL or "" = the best this CPU
@@ -91,6 +95,12 @@ wam_status wam_session_create(const wam_model* model, wam_session** out);
 void wam_session_free(wam_session* session); /* NULL is a no-op */
 
 /* Inputs: caller memory, read during the call only. Counts are elements (floats or bytes). */
+/* One camera frame in caller memory: 8-bit RGB, `height` rows of `width` pixels, rows `row_stride` bytes apart. */
+typedef struct wam_camera_image {
+  const uint8_t* rgb;
+  int64_t height, width, row_stride;
+} wam_camera_image;
+
 typedef struct wam_inputs {
   const float* noise;       size_t noise_count;       /* [horizon, action_dim], x_1 ~ N(0, I) */
   const float* text;        size_t text_count;        /* [text_len, text_dim] instruction embeddings */
@@ -100,6 +110,9 @@ typedef struct wam_inputs {
   const uint8_t* frames;    size_t frames_count;      /* [3, frame_height, frame_width, 3] RGB, oldest first;
                                                          the "gate" policy only, else NULL and 0 */
   int64_t frame_height, frame_width;
+  /* Or, instead of obs_latent (then NULL and 0), the camera frames, one per camera in wam_model_info.cameras'
+   * order (a bundle converted with --vae): the call builds the canvas and encodes it first. */
+  const wam_camera_image* images; size_t image_count;
 } wam_inputs;
 
 /* Outputs: `action` is required; an optional buffer with NULL and 0 is not written. */
@@ -118,6 +131,10 @@ typedef struct wam_outputs {
   double prologue_ms, scheduler_ms, call_ms;
   int instruction_reused;  /* 1: the instruction's stage was kept from this session's previous call (same text) */
   double instruction_ms;   /* the part of prologue_ms spent computing the instruction's stage (0 if kept) */
+  /* Calls with images: optional buffers for what they computed, and the time of each part (in call_ms). */
+  uint8_t* canvas;         size_t canvas_count;              /* [canvas_height, canvas_width, 3] */
+  float* obs_latent;       size_t obs_latent_count;          /* [latent_channels, 1, latent_h, latent_w] */
+  double canvas_ms, encoder_ms;
 } wam_outputs;
 
 /* A zero-initialized struct (or a NULL pointer) is the defaults: the model's default policy (adaptive, or

@@ -4,6 +4,7 @@
 // vae_end_to_end_test.py (PyTorch, upstream's module structure).
 #include <gtest/gtest.h>
 
+#include <cstring>
 #include <filesystem>
 #include <random>
 
@@ -12,66 +13,22 @@
 #include "engine/reference_executor.h"
 #include "graph/builders/wan_vae.h"
 #include "importer/safetensors.h"
+#include "importer/synth.h"
 #include "importer/wan_vae.h"
+#include "runtime/bundle.h"
+#include "runtime/canvas.h"
+#include "runtime/engine_runner.h"
+#include "wam/wam.h"
+#include "wam/wam.hpp"
 #include "tests/kernels/kernel_test_util.h"
 #include "tests/test_util.h"
+#include "tests/runtime/vae_checkpoint.h"
 
 namespace wam {
 namespace {
 
 namespace fs = std::filesystem;
 using testing::all_close;
-
-// A checkpoint in upstream's names and 3D shapes, base width d, z latent channels, random values.
-std::vector<std::pair<std::string, Tensor>> checkpoint(int64_t d, int64_t z, uint32_t seed, const std::string& prefix = "") {
-  std::vector<std::pair<std::string, Tensor>> t;
-  std::mt19937 rng(seed);
-  auto add = [&](const std::string& name, Shape shape, double scale, double offset = 0) {
-    std::normal_distribution<float> dist(0.0f, 1.0f);
-    std::vector<float> v(size_t(numel(shape)));
-    for (float& x : v) x = float(offset + scale * dist(rng));
-    t.emplace_back(prefix + name, Tensor::from_f32(shape, v));
-  };
-  auto conv3 = [&](const std::string& p, int64_t co, int64_t ci) {
-    add(p + ".weight", {co, ci, 3, 3, 3}, 1.0 / std::sqrt(double(ci * 9)));
-    add(p + ".bias", {co}, 0.1);
-  };
-  auto residual = [&](const std::string& p, int64_t ci, int64_t co) {
-    add(p + "residual.0.gamma", {ci, 1, 1, 1}, 0.1, 1.0);
-    conv3(p + "residual.2", co, ci);
-    add(p + "residual.3.gamma", {co, 1, 1, 1}, 0.1, 1.0);
-    conv3(p + "residual.6", co, co);
-    if (ci != co) add(p + "shortcut.weight", {co, ci, 1, 1, 1}, 1.0 / std::sqrt(double(ci))), add(p + "shortcut.bias", {co}, 0.1);
-  };
-  conv3("encoder.conv1", d, 12);
-  const int64_t dims[] = {d, d, 2 * d, 4 * d, 4 * d};
-  for (int i = 0; i < 4; ++i) {
-    const std::string p = cat("encoder.downsamples.", i, ".downsamples.");
-    residual(p + "0.", dims[i], dims[i + 1]);
-    residual(p + "1.", dims[i + 1], dims[i + 1]);
-    if (i < 3) {
-      add(p + "2.resample.1.weight", {dims[i + 1], dims[i + 1], 3, 3}, 1.0 / std::sqrt(double(9 * dims[i + 1])));
-      add(p + "2.resample.1.bias", {dims[i + 1]}, 0.1);
-      if (i > 0) add(p + "2.time_conv.weight", {dims[i + 1], dims[i + 1], 3, 1, 1}, 0.1), add(p + "2.time_conv.bias", {dims[i + 1]}, 0.1);
-    }
-  }
-  const int64_t c = 4 * d;
-  residual("encoder.middle.0.", c, c);
-  add("encoder.middle.1.norm.gamma", {c, 1, 1}, 0.1, 1.0);
-  add("encoder.middle.1.to_qkv.weight", {3 * c, c, 1, 1}, 1.0 / std::sqrt(double(c)));
-  add("encoder.middle.1.to_qkv.bias", {3 * c}, 0.1);
-  add("encoder.middle.1.proj.weight", {c, c, 1, 1}, 1.0 / std::sqrt(double(c)));
-  add("encoder.middle.1.proj.bias", {c}, 0.1);
-  residual("encoder.middle.2.", c, c);
-  add("encoder.head.0.gamma", {c, 1, 1, 1}, 0.1, 1.0);
-  conv3("encoder.head.2", 2 * z, c);
-  add("conv1.weight", {2 * z, 2 * z, 1, 1, 1}, 1.0 / std::sqrt(double(2 * z)));
-  add("conv1.bias", {2 * z}, 0.1);
-  add("conv2.weight", {z, z, 1, 1, 1}, 0.1);
-  add("conv2.bias", {z}, 0.1);
-  add("decoder.conv1.weight", {4 * d, z, 3, 3, 3}, 0.1);
-  return t;
-}
 
 class VaeFiles : public ::testing::Test {
  protected:
@@ -89,7 +46,7 @@ class VaeFiles : public ::testing::Test {
 };
 
 TEST_F(VaeFiles, ReadsWidthAndLatentFromTheShapesAndKeepsOneFramesTensors) {
-  const WanVaeEncoder vae = load_wan_vae_encoder(write(checkpoint(8, 6, 1)));
+  const WanVaeEncoder vae = load_wan_vae_encoder(write(testing::vae_checkpoint(8, 6, 1)));
   EXPECT_EQ(vae.dim, 8);
   EXPECT_EQ(vae.z, 6);
   EXPECT_FALSE(vae.prefixed);
@@ -104,7 +61,7 @@ TEST_F(VaeFiles, ReadsWidthAndLatentFromTheShapesAndKeepsOneFramesTensors) {
 }
 
 TEST_F(VaeFiles, TakesTheLastTemporalTapInOhwiOrderAndPatchifysChannelOrder) {
-  const auto tensors = checkpoint(8, 6, 2);
+  const auto tensors = testing::vae_checkpoint(8, 6, 2);
   const WanVaeEncoder vae = load_wan_vae_encoder(write(tensors));
   auto source = [&](const std::string& name) {
     for (const auto& [n, t] : tensors)
@@ -124,8 +81,8 @@ TEST_F(VaeFiles, TakesTheLastTemporalTapInOhwiOrderAndPatchifysChannelOrder) {
 }
 
 TEST_F(VaeFiles, ModelPrefixedNamesGiveTheSameWeights) {
-  const WanVaeEncoder plain = load_wan_vae_encoder(write(checkpoint(8, 6, 3)));
-  const WanVaeEncoder prefixed = load_wan_vae_encoder(write(checkpoint(8, 6, 3, "model."), "prefixed.safetensors"));
+  const WanVaeEncoder plain = load_wan_vae_encoder(write(testing::vae_checkpoint(8, 6, 3)));
+  const WanVaeEncoder prefixed = load_wan_vae_encoder(write(testing::vae_checkpoint(8, 6, 3, "model."), "prefixed.safetensors"));
   EXPECT_TRUE(prefixed.prefixed);
   ASSERT_EQ(prefixed.weights.size(), plain.weights.size());
   for (const auto& [name, t] : plain.weights) EXPECT_EQ(prefixed.weights.at(name).to_f32(), t.to_f32()) << name;
@@ -136,7 +93,7 @@ TEST_F(VaeFiles, RefusesWhatIsNotTheWan22VaeNamingTheTensor) {
     std::erase_if(t, [&](const auto& p) { return p.first == name; });
     return t;
   };
-  auto base = checkpoint(8, 6, 4);
+  auto base = testing::vae_checkpoint(8, 6, 4);
   EXPECT_TRUE(refused(without(base, "encoder.middle.1.proj.bias"), {"'encoder.middle.1.proj.bias'", "missing"}));
   auto misshapen = base;
   for (auto& [n, t] : misshapen)
@@ -161,7 +118,7 @@ class VaeEncoderPlan : public ::testing::TestWithParam<kernels::Isa> {};
 TEST_P(VaeEncoderPlan, MatchesTheReferenceExecutor) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   const testing::TempDir dir;
-  write_safetensors(dir / "vae.safetensors", checkpoint(8, 6, 5), {});
+  write_safetensors(dir / "vae.safetensors", testing::vae_checkpoint(8, 6, 5), {});
   const WanVaeEncoder vae = load_wan_vae_encoder(dir / "vae.safetensors");
   for (const auto& [h, w] : {std::pair<int64_t, int64_t>{64, 48}, {32, 64}}) {
     const Graph g = build_wan_vae_encoder({vae.dim, vae.z, h, w, {0.1f, -0.2f, 0.3f, 0, 0.5f, -0.6f}, {0.5f, 1, 2, 0.25f, 1.5f, 0.75f}});
@@ -187,6 +144,155 @@ TEST(VaeEncoderGraph, RefusesACanvasNotOf16PixelPatchesAndWrongStatistics) {
   EXPECT_TRUE(testing::throws_with([] { build_wan_vae_encoder({8, 6, 40, 48, std::vector<float>(6), std::vector<float>(6, 1)}); }, {"40 x 48", "multiple of 16"}));
   EXPECT_TRUE(testing::throws_with([] { build_wan_vae_encoder({8, 6, 32, 48, std::vector<float>(5), std::vector<float>(6, 1)}); }, {"5 latent means", "6 latent channels"}));
   EXPECT_TRUE(testing::throws_with([] { build_wan_vae_encoder({8, 2, 32, 48, {0, 0}, {1, 0}}); }, {"std[1]", "positive"}));
+}
+
+
+// A session on a bundle with the encoder: a call on images equals the call on their latent, bit for bit, in
+// the C++ API and the C ABI; what the images made comes back; bad image input is an error naming it.
+class ImageCalls : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new testing::TempDir();
+    synthesize_export(*dir_ / "export", SynthOptions{});  // tiny, RoboTwin: 3 cameras, a 64 x 96 canvas
+    write_safetensors(*dir_ / "vae.safetensors", testing::vae_checkpoint(8, 8, 11), {});
+    ConvertOptions with_vae;
+    with_vae.vae = *dir_ / "vae.safetensors";
+    convert_export(*dir_ / "export", *dir_ / "images.wamb", with_vae);
+    convert_export(*dir_ / "export", *dir_ / "latent.wamb", {});
+  }
+  static void TearDownTestSuite() { delete dir_, dir_ = nullptr; }
+  static testing::TempDir* dir_;
+
+  static std::shared_ptr<const Model> load(const char* bundle, int threads) {
+    ModelOptions o;
+    o.threads = threads;
+    return Model::load((*dir_ / bundle).string(), o);
+  }
+  static Inputs call(std::span<const float> noise, std::span<const float> text, std::span<const float> state,
+                     std::span<const float> latent, std::span<const CameraImage> images) {
+    Inputs in;
+    in.noise = noise, in.text = text, in.state = state, in.obs_latent = latent, in.images = images;
+    return in;
+  }
+
+  // Three frames of different sizes; the middle one with padded rows.
+  std::vector<std::vector<uint8_t>> pixels;
+  std::vector<CameraImage> images() {
+    const int64_t sizes[3][3] = {{40, 50, 150}, {30, 20, 64}, {17, 33, 99}};  // height, width, row stride
+    pixels.clear();
+    std::vector<CameraImage> out;
+    for (int i = 0; i < 3; ++i) {
+      const auto& [h, w, stride] = sizes[i];
+      std::vector<uint8_t> p(size_t(h * stride));
+      std::mt19937 rng(uint32_t(i + 1));
+      for (uint8_t& v : p) v = uint8_t(rng());
+      pixels.push_back(std::move(p));
+      out.push_back({pixels.back().data(), h, w, stride});
+    }
+    return out;
+  }
+};
+testing::TempDir* ImageCalls::dir_ = nullptr;
+
+TEST_F(ImageCalls, EqualTheCallOnTheirLatentAndReturnCanvasAndLatent) {
+  auto model = load("images.wamb", 2);
+  const ModelInfo& info = model->info();
+  EXPECT_TRUE(info.has_encoder);
+  EXPECT_EQ(info.cameras, (std::vector<std::string>{"head", "left", "right"}));
+  Session session(model);
+  const size_t chunk = size_t(info.horizon * info.action_dim);
+  std::vector<float> noise = testing::random_floats(chunk, 1), text = testing::random_floats(size_t(info.text_len * info.text_dim), 2),
+                     state = testing::random_floats(size_t(info.proprio_dim), 3);
+  std::vector<float> action_images(chunk), action_latent(chunk);
+  std::vector<uint8_t> canvas(size_t(info.canvas_height * info.canvas_width * 3));
+  std::vector<float> latent(size_t(info.latent_channels * info.latent_h * info.latent_w));
+  const std::vector<CameraImage> frames = images();
+  Outputs out;
+  out.action = action_images, out.canvas = canvas, out.obs_latent = latent;
+  session.run(call(noise, text, state, {}, frames), out, {});
+  EXPECT_GT(out.encoder_ms, 0);
+  EXPECT_GE(out.call_ms, out.encoder_ms + out.canvas_ms);
+  // The canvas is runtime/canvas.h's of the same frames.
+  std::vector<RgbView> views;
+  for (const CameraImage& f : frames) views.push_back({f.rgb, f.height, f.width, f.row_stride});
+  const RgbImage expected = build_canvas(*model->engine().config().canvas, views);
+  EXPECT_EQ(canvas, expected.pixels);
+  // The same call on the returned latent, in a fresh session and on a bundle without the encoder.
+  for (const char* bundle : {"images.wamb", "latent.wamb"}) {
+    auto other = load(bundle, 2);
+    Session fresh(other);
+    Outputs o;
+    o.action = action_latent;
+    fresh.run(call(noise, text, state, latent, {}), o, {});
+    EXPECT_EQ(std::memcmp(action_images.data(), action_latent.data(), chunk * sizeof(float)), 0) << bundle;
+    EXPECT_EQ(o.budget, out.budget);
+  }
+}
+
+TEST_F(ImageCalls, BadImageInputIsAnErrorNamingIt) {
+  auto model = load("images.wamb", 1);
+  const ModelInfo& info = model->info();
+  Session session(model);
+  std::vector<float> noise(size_t(info.horizon * info.action_dim)), text(size_t(info.text_len * info.text_dim)),
+      state(size_t(info.proprio_dim)), latent(size_t(info.latent_channels * info.latent_h * info.latent_w)), action(noise.size());
+  Outputs out;
+  out.action = action;
+  std::vector<CameraImage> frames = images();
+  EXPECT_TRUE(testing::throws_with([&] { session.run(call(noise, text, state, latent, frames), out, {}); },
+                                   {"obs_latent", "as well as camera images"}));
+  std::vector<CameraImage> two(frames.begin(), frames.begin() + 2);
+  EXPECT_TRUE(testing::throws_with([&] { session.run(call(noise, text, state, {}, two), out, {}); },
+                                   {"expected 3 images", "right"}));
+  frames[1].row_stride = 10;
+  EXPECT_TRUE(testing::throws_with([&] { session.run(call(noise, text, state, {}, frames), out, {}); },
+                                   {"images[1]", "3 x width"}));
+  frames = images();
+  std::vector<uint8_t> small_canvas(5);
+  out.canvas = small_canvas;
+  EXPECT_TRUE(testing::throws_with([&] { session.run(call(noise, text, state, {}, frames), out, {}); }, {"canvas", "5"}));
+  auto plain = load("latent.wamb", 1);
+  Session without(plain);
+  Outputs o;
+  o.action = action;
+  EXPECT_TRUE(testing::throws_with([&] { without.run(call(noise, text, state, {}, frames), o, {}); },
+                                   {"has no image encoder", "--vae"}));
+}
+
+TEST_F(ImageCalls, TheCAbiTakesImagesAsTheCppApiDoes) {
+  wam_model* model = nullptr;
+  ASSERT_EQ(wam_model_load((*dir_ / "images.wamb").c_str(), nullptr, 2, &model), WAM_OK) << wam_last_error();
+  wam_model_info info{};
+  ASSERT_EQ(wam_model_get_info(model, &info), WAM_OK);
+  EXPECT_EQ(info.has_encoder, 1);
+  ASSERT_EQ(info.camera_count, 3u);
+  EXPECT_STREQ(info.cameras[2], "right");
+  wam_session* session = nullptr;
+  ASSERT_EQ(wam_session_create(model, &session), WAM_OK);
+  const size_t chunk = size_t(info.horizon * info.action_dim);
+  std::vector<float> noise = testing::random_floats(chunk, 4), text = testing::random_floats(size_t(info.text_len * info.text_dim), 5),
+                     state = testing::random_floats(size_t(info.proprio_dim), 6), action(chunk), action_cpp(chunk);
+  std::vector<float> latent(size_t(info.latent_channels * info.latent_h * info.latent_w));
+  const std::vector<CameraImage> frames = images();
+  std::vector<wam_camera_image> c_frames;
+  for (const CameraImage& f : frames) c_frames.push_back({f.rgb, f.height, f.width, f.row_stride});
+  wam_inputs in{};
+  in.noise = noise.data(), in.noise_count = noise.size(), in.text = text.data(), in.text_count = text.size();
+  in.state = state.data(), in.state_count = state.size(), in.images = c_frames.data(), in.image_count = c_frames.size();
+  wam_outputs out{};
+  out.action = action.data(), out.action_count = action.size(), out.obs_latent = latent.data(), out.obs_latent_count = latent.size();
+  ASSERT_EQ(wam_session_run(session, &in, &out, nullptr), WAM_OK) << wam_last_error();
+  EXPECT_GT(out.encoder_ms, 0);
+  auto cpp = load("images.wamb", 2);
+  Session s(cpp);
+  Outputs o;
+  o.action = action_cpp;
+  s.run(call(noise, text, state, {}, frames), o, {});
+  EXPECT_EQ(std::memcmp(action.data(), action_cpp.data(), chunk * sizeof(float)), 0);
+  in.obs_latent = latent.data(), in.obs_latent_count = latent.size();  // both: refused
+  EXPECT_NE(wam_session_run(session, &in, &out, nullptr), WAM_OK);
+  EXPECT_NE(std::string(wam_last_error()).find("as well as camera images"), std::string::npos) << wam_last_error();
+  wam_session_free(session);
+  wam_model_free(model);
 }
 
 }  // namespace
