@@ -39,25 +39,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import safetensors_io  # noqa: E402
 import upstream_fastwam as uf  # noqa: E402
+from tally import Tally  # noqa: E402
 
 ATOL, RTOL = 1e-5, 1e-4
-
-
-class Tally:
-    def __init__(self):
-        self.passed, self.failed = 0, 0
-
-    def check(self, ok, line):
-        print(("ok    " if ok else "FAIL  ") + line, flush=True)
-        if ok:
-            self.passed += 1
-        else:
-            self.failed += 1
-        return ok
-
-    @staticmethod
-    def info(line):
-        print("info  " + line, flush=True)
 
 
 def run(cmd, what):

@@ -63,6 +63,7 @@ sys.path.insert(0, HERE)
 import safetensors_io  # noqa: E402
 import upstream_canvas  # noqa: E402
 import upstream_wan_vae as uv  # noqa: E402
+from tally import Tally  # noqa: E402
 
 ATOL, RTOL = 1e-5, 1e-4            # the project's fp32 bar
 BF16_SCALE_TOL = 0.03              # bf16 bundle: |a - b| <= 0.03 max|b| elementwise
@@ -80,24 +81,6 @@ CONTRACT = {
     "z_mismatch": ["in_dim"],                                       # z (from encoder.head.2) vs video.in_dim
     "latent_twice": ["obs_latent"],                                 # --images with obs_latent also in --inputs
 }
-
-class Tally:
-    def __init__(self):
-        self.passed, self.failed = 0, 0
-        self.rows = []
-
-    def check(self, ok, line):
-        print(("ok    " if ok else "FAIL  ") + line, flush=True)
-        if ok:
-            self.passed += 1
-        else:
-            self.failed += 1
-        return ok
-
-    @staticmethod
-    def info(line):
-        print("info  " + line, flush=True)
-
 
 def run(cmd):
     """-> (exit code, stdout, stderr)."""
