@@ -515,6 +515,29 @@ TEST_F(ConfigTest, TaskPresetsCarryTheDeploymentCanvases) {
 #define EXPECT_CANVAS_REJECTED(mutation, message) \
   EXPECT_REJECTED(json& c = j["observation"]["canvas"]; mutation, message)
 
+// observation.encoder / latent_mean / latent_std: the latent's normalization, all three or none (wam synth
+// writes them: upstream's Wan2.2 literals cycled to the preset's in_dim).
+TEST_F(ConfigTest, ReadsTheLatentNormalizationAndRejectsBadOnes) {
+  const ModelConfig c = parse(base_);
+  EXPECT_EQ(c.encoder, "wan2.2-vae");
+  ASSERT_EQ(c.latent_mean.size(), size_t(c.video.in_dim));
+  EXPECT_FLOAT_EQ(c.latent_mean[0], -0.2289f);
+  EXPECT_FLOAT_EQ(c.latent_std[1], 1.0364f);
+  json none = base_;
+  for (const char* key : {"encoder", "latent_mean", "latent_std"}) none["observation"].erase(key);
+  EXPECT_TRUE(parse(none).encoder.empty());
+  auto rejected = [&](const std::function<void(json&)>& mutate, const std::string& message) {
+    const std::string e = error_of([&](json& j) { mutate(j["observation"]); });
+    EXPECT_NE(e.find(message), std::string::npos) << e;
+  };
+  rejected([](json& o) { o.erase("latent_std"); }, "observation.latent_std: missing");
+  rejected([](json& o) { o.erase("encoder"); }, "observation.encoder: missing");
+  rejected([](json& o) { o["encoder"] = "sd-vae"; }, R"(observation.encoder: expected "wan2.2-vae")");
+  rejected([](json& o) { o["latent_mean"] = json::array({1, 2}); }, "observation.latent_mean: expected an array of video.in_dim = 8 numbers");
+  rejected([](json& o) { o["latent_std"][3] = 0; }, "observation.latent_std: [3] = 0: expected a finite number > 0");
+  rejected([](json& o) { o["latent_mean"][2] = "x"; }, "observation.latent_mean: [2] = \"x\"");
+}
+
 TEST_F(ConfigTest, RejectsBadCanvasFields) {
   EXPECT_CANVAS_REJECTED(c["size"] = 5, "observation.canvas.size: unknown field (expected one of: height, width, resample, cameras)");
   EXPECT_CANVAS_REJECTED(c["cameras"][1]["sizes"] = json::array({16, 48}),
