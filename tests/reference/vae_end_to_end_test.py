@@ -30,6 +30,8 @@ The CLI it drives (../shared/specs/pixels.md section 4; the exact fragments asse
    --images` with obs_latent also given in --inputs.
 3. Replay: `wam run M --images ... -o R`, then `wam run M --inputs R -o R2`: equal actions bit for bit; R's
    canvas and obs_latent equal `wam encode`'s bit for bit.
+4. The whole call from pixels and words: `wam run M --images ... --instruction TASK --text-cache DIR` equals the
+   call given `wam encode`'s latent and the cache entry's embeddings as tensors (`--inputs`), bit for bit.
 
 The bf16 tolerance (measured, not guessed): PyTorch emulations of a bf16 bundle against float64, on these tiny
 models and at the real width (dim 160, z 48, 64 x 96), seeds 0-3: with bf16-rounded weights only, max |a - b| up
@@ -47,6 +49,7 @@ Exit 0 when every check passed; the last line is `N passed, M failed`.
 """
 
 import argparse
+import hashlib
 import json
 import os
 import shutil
@@ -379,6 +382,47 @@ def replay_cases(tally, wam, work, task, image_sets, bundles):
             tally.check(np.array_equal(e["canvas"], a["canvas"]) and
                         np.array_equal(e["obs_latent"].view(np.uint32), a["obs_latent"].view(np.uint32)),
                         f"{label}: wam run's canvas and obs_latent equal wam encode's bit for bit")
+        instruction_case(tally, wam, work, f"{task}-{bdtype}", label, bundle, paths, enc)
+
+
+def instruction_case(tally, wam, work, tag, label, bundle, paths, encoded):
+    """The whole call from pixels and words: `wam run --images ... --instruction TASK --text-cache DIR` equals, bit
+    for bit, the call given the images' latent (wam encode's) and the cache entry's embeddings as tensors."""
+    with open(os.path.join(work, f"{tag.split('-')[0]}-export", "config.json")) as f:
+        config = json.load(f)
+    L, D = config["context"]["text_len"], config["action"]["text_dim"]
+    instruction = "put the red block in the basket"
+    prompt = config["context"]["prompt_template"].replace("{task}", instruction)
+    digest = hashlib.sha256(prompt.encode("utf-8")).hexdigest()
+    cache = os.path.join(work, f"text-cache-{tag}")
+    os.makedirs(cache, exist_ok=True)
+    rng = np.random.default_rng(7)
+    text = rng.standard_normal((L, D)).astype(np.float32)
+    mask = np.zeros(L, np.uint8)
+    mask[: L - 3] = 1
+    text[L - 3:] = 0  # pad rows zeroed, as upstream feeds them
+    safetensors_io.write(os.path.join(cache, f"{digest}.t5_len{L}.wan22ti2v5b.safetensors"),
+                         {"text": text, "text_mask": mask}, {"prompt": prompt, "prompt_sha256": digest})
+    # The same text as tensors: upcast (exact) and the all-ones mask upstream attends with.
+    given = os.path.join(work, f"text-{tag}.safetensors")
+    safetensors_io.write(given, {"text": text, "text_mask": np.ones(L, np.uint8)})
+    whole = os.path.join(work, f"whole-{tag}.safetensors")
+    parts = os.path.join(work, f"parts-{tag}.safetensors")
+    rc, _, err = run([wam, "run", bundle, "--images", ",".join(paths), "--instruction", instruction, "--text-cache", cache,
+                      "-o", whole, "--seed", "5"])
+    if not tally.check(rc == 0, f"{label}: wam run --images --instruction" + ("" if rc == 0 else f": {err.strip()}")):
+        return
+    enc, _ = safetensors_io.read(encoded)
+    latent = os.path.join(work, f"latent-{tag}.safetensors")
+    safetensors_io.write(latent, {"obs_latent": enc["obs_latent"]})
+    rc, _, err = run([wam, "run", bundle, "--inputs", latent, "--inputs", given, "-o", parts, "--seed", "5"])
+    if not tally.check(rc == 0, f"{label}: wam run --inputs latent, text" + ("" if rc == 0 else f": {err.strip()}")):
+        return
+    a, _ = safetensors_io.read(whole)
+    b, _ = safetensors_io.read(parts)
+    same = all(np.array_equal(a[k].view(np.uint8), b[k].view(np.uint8)) for k in ("action", "action_normalized", "budget"))
+    tally.check(same, f"{label}: --images + --instruction equals the call on wam encode's latent and the entry's text "
+                      f"as tensors, bit for bit")
 
 
 def main():
