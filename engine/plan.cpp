@@ -20,7 +20,8 @@ int64_t node_flops(const Graph& g, const Node& n) {
       const Shape& w = g.value(n.inputs[1]).shape;
       return 2 * (numel(out.shape) / w[0]) * w[0] * (numel(w) / w[0]);
     }
-    case Op::Conv2d: {  // every output element: one multiply-add per weight of its filter (padding included)
+    case Op::Conv2d:
+    case Op::Conv2dResidual: {  // every output element: one multiply-add per weight of its filter (padding included)
       const Shape& w = g.value(n.inputs[1]).shape;
       return 2 * numel(out.shape) * (numel(w) / w[0]);
     }
@@ -143,7 +144,7 @@ void split(const Shape& s, int64_t axis, int64_t& outer, int64_t& dim, int64_t& 
 bool elementwise_in_place(Op op) {
   switch (op) {
     case Op::Add: case Op::Sub: case Op::Mul: case Op::Affine: case Op::SiLU: case Op::GeluTanh: case Op::GeluErf:
-    case Op::Sigmoid: case Op::LayerNorm: case Op::RMSNorm: case Op::LayerNormScaleShift: case Op::Rope:
+    case Op::Sigmoid: case Op::LayerNorm: case Op::RMSNorm: case Op::RMSNormSiLU: case Op::LayerNormScaleShift: case Op::Rope:
     case Op::RMSNormRope:
       return true;
     default:
@@ -301,8 +302,9 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
     buffer[id] = planner.add_buffer(size_t(numel(v.shape)) * dtype_size(v.dtype), first[id], last[id]);
   }
   for (const Node& n : nodes) {
-    if (!elementwise_in_place(n.op)) continue;
-    const ValueId in = n.inputs[0];
+    // A conv adding its skip connection may write over it (its epilogue reads each value before the store).
+    if (!elementwise_in_place(n.op) && n.op != Op::Conv2dResidual) continue;
+    const ValueId in = n.op == Op::Conv2dResidual ? n.inputs[3] : n.inputs[0];
     if (buffer[in] == SIZE_MAX || is_input[in] || is_output[in] || last[in] != first[n.output]) continue;
     if (g.value(in).shape != g.value(n.output).shape || g.value(in).dtype != g.value(n.output).dtype) continue;
     planner.allow_in_place(buffer[n.output], buffer[in]);
@@ -373,7 +375,7 @@ std::unique_ptr<Plan> Plan::build(const Graph& g, WeightStorePacked& weights, co
       s.m = numel(g.value(n.inputs[0]).shape) / s.k;
       plan->scratch_floats_ =
           std::max(plan->scratch_floats_, kernels::gemm_scratch_bytes(s.m, s.k, s.n) / sizeof(float));
-      if (n.op == Op::Conv2d) {
+      if (n.op == Op::Conv2d || n.op == Op::Conv2dResidual) {
         s.m = numel(g.value(n.output).shape) / s.n;  // output pixels
         plan->scratch_floats_ = std::max(plan->scratch_floats_, (kernels::conv2d_scratch_bytes(w.shape[1], w.shape[2], w.shape[3], s.n) + 3) / sizeof(float));
       }
@@ -451,7 +453,8 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         });
         break;
       }
-      case Op::Conv2d: {
+      case Op::Conv2d:
+      case Op::Conv2dResidual: {
         kernels::Conv2dArgs c;
         const Shape& x = s.in[0].shape;
         c.h = x[0], c.w = x[1], c.ci = x[2];
@@ -461,7 +464,8 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         c.pad_top = s.attrs.list("pad")[0], c.pad_left = s.attrs.list("pad")[1];
         c.x = read(arena, s.in[0]);
         c.weight = s.packed->data();
-        c.bias = s.in.size() == 3 ? read(arena, s.in[2]) : nullptr;
+        c.bias = s.in.size() >= 3 ? read(arena, s.in[2]) : nullptr;
+        c.residual = s.op == Op::Conv2dResidual ? read(arena, s.in[3]) : nullptr;
         c.y = y;
         auto gemm = s.packed->dtype() == DType::BF16 ? kt.bf16_gemm : kt.f32_gemm;
         // Split by strips of output pixels: each thread gathers and multiplies its own.
@@ -550,6 +554,7 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
       }
       case Op::LayerNorm:
       case Op::RMSNorm:
+      case Op::RMSNormSiLU:
       case Op::LayerNormScaleShift:
       case Op::RMSNormRope: {
         kernels::RowArgs a;
@@ -560,11 +565,13 @@ void Plan::run(std::byte* arena, float* scratch, ThreadPool& pool, const void* c
         a.eps = float(s.attrs.scalar("eps"));
         if (s.in.size() >= 2) a.weight = read(arena, s.in[1]);
         if (s.op != Op::RMSNormRope && s.in.size() >= 3) a.bias = read(arena, s.in[2]);
-        auto norm = s.op == Op::RMSNorm || s.op == Op::RMSNormRope ? kt.rms_norm : kt.layer_norm;
+        auto norm = s.op == Op::RMSNorm || s.op == Op::RMSNormRope || s.op == Op::RMSNormSiLU ? kt.rms_norm : kt.layer_norm;
         parallel(pool, profiler, s, name_, a.rows, 1, [&](int64_t begin, int64_t end, int) {
           kernels::RowArgs part = a;
           part.row_begin = begin, part.row_end = end;
           norm(part);
+          // SiLU on the rows just normalized, while they are in cache.
+          if (s.op == Op::RMSNormSiLU) kt.silu(y + begin * a.c, y + begin * a.c, (end - begin) * a.c);
         });
         if (s.op != Op::RMSNormRope) break;
         [[fallthrough]];

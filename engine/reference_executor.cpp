@@ -200,6 +200,12 @@ class Interpreter {
         break;
       }
       case Op::RMSNorm: norm(in(n, 0), false, a.scalar("eps"), &in(n, 1), nullptr, out(n)); break;
+      case Op::RMSNormSiLU: {
+        Buffer& y = out(n);
+        norm(in(n, 0), false, a.scalar("eps"), &in(n, 1), nullptr, y);
+        for (float& v : y.f) v = static_cast<float>(double(v) / (1.0 + std::exp(-double(v))));
+        break;
+      }
       case Op::LayerNormScaleShift: norm(in(n, 0), true, a.scalar("eps"), &in(n, 1), &in(n, 2), out(n)); break;
       case Op::RMSNormRope: {
         Buffer normed;
@@ -309,10 +315,12 @@ class Interpreter {
         }
         break;
       }
-      case Op::Conv2d: {
+      case Op::Conv2d:
+      case Op::Conv2dResidual: {
         const Buffer& x = in(n, 0);
         const Buffer& w = in(n, 1);
-        const Buffer* b = n.inputs.size() == 3 ? &in(n, 2) : nullptr;
+        const Buffer* b = n.inputs.size() >= 3 ? &in(n, 2) : nullptr;
+        const Buffer* residual = n.op == Op::Conv2dResidual ? &in(n, 3) : nullptr;
         Buffer& y = out(n);
         const int64_t H = x.shape[0], W = x.shape[1], Ci = x.shape[2];
         const int64_t Co = w.shape[0], kh = w.shape[1], kw = w.shape[2];
@@ -334,7 +342,8 @@ class Interpreter {
                   for (int64_t c = 0; c < Ci; ++c) acc += double(xp[c]) * double(wp[c]);
                 }
               }
-              y.f[(oy * Wo + ox) * Co + o] = static_cast<float>(acc);
+              const int64_t at = (oy * Wo + ox) * Co + o;
+              y.f[at] = static_cast<float>(residual ? double(residual->f[at]) + double(static_cast<float>(acc)) : acc);
             }
         break;
       }

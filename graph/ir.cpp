@@ -116,6 +116,7 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
       out.shape = s0;
       break;
     case Op::LayerNorm:
+    case Op::RMSNormSiLU:
     case Op::RMSNorm: {
       require(!s0.empty(), "norm needs rank >= 1");
       for (size_t i = 1; i < in.size(); ++i)
@@ -244,6 +245,12 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
       require(w[1] > 0 && w[2] > 0 && h >= 0 && wd >= 0, cat("Conv2d: kernel ", shape_str(w), " larger than padded x ", shape_str(s0)));
       if (in.size() == 3) require(in[2]->shape == Shape{w[0]}, cat("Conv2d: bias ", shape_str(in[2]->shape), " for ", w[0], " outputs"));
       out.shape = {h / stride + 1, wd / stride + 1, w[0]};
+      break;
+    }
+    case Op::Conv2dResidual: {
+      const Value conv = infer_node(Op::Conv2d, name, {in[0], in[1], in[2]}, attrs);
+      require(in[3]->shape == conv.shape, cat("Conv2dResidual: residual ", shape_str(in[3]->shape), " vs output ", shape_str(conv.shape)));
+      out.shape = conv.shape;
       break;
     }
     case Op::AvgPool2d: {

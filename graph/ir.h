@@ -100,7 +100,8 @@ class Graph {
 // Ops whose input 1 is a weight the GEMM kernels read packed, as a Linear's [N, K...] flattened to [N, K]: the
 // Linears and Conv2d (whose [Co, kh, kw, Ci] is [Co, K] in the order its patches are gathered).
 inline bool gemm_op(Op op) {
-  return op == Op::Linear || op == Op::LinearGeluTanh || op == Op::LinearGatedResidual || op == Op::Conv2d;
+  return op == Op::Linear || op == Op::LinearGeluTanh || op == Op::LinearGatedResidual || op == Op::Conv2d ||
+         op == Op::Conv2dResidual;
 }
 
 // Output shape and dtype of `op` applied to `inputs` with `attrs`; the single home of each op's rules.

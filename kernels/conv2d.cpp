@@ -56,7 +56,8 @@ void conv2d(const Conv2dArgs& c, void (*gemm)(const GemmArgs&)) {
     g.lda = k;
     g.w = c.weight;
     g.bias = c.bias;
-    g.epilogue = c.bias ? Epilogue::bias : Epilogue::none;
+    g.epilogue = c.residual ? Epilogue::residual : c.bias ? Epilogue::bias : Epilogue::none;
+    g.residual = c.residual ? c.residual + m0 * c.co : nullptr;
     g.c = c.y + m0 * c.co;
     g.ldc = c.co;
     g.n_begin = 0, g.n_end = c.co;

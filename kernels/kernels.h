@@ -50,7 +50,8 @@ void pack_bf16(const float* w, int64_t n, int64_t k, uint16_t* out);   // rounds
 //   gelu_tanh    C = gelu_tanh(AW + b)
 //   silu         C = silu(AW + b)
 //   gated_residual C = R + g * (AW + b)    (R [M, N] with row stride ldc, g [N]; R may alias C)
-enum class Epilogue : uint8_t { none, bias, gelu_tanh, silu, gated_residual };
+//   residual     C = R + (AW + b)        (R as above; a conv's skip connection)
+enum class Epilogue : uint8_t { none, bias, gelu_tanh, silu, gated_residual, residual };
 
 struct GemmArgs {
   int64_t m = 0, n = 0, k = 0;
@@ -131,6 +132,7 @@ struct Conv2dArgs {
   const float* x = nullptr;
   const void* weight = nullptr;       // packed [co, kh * kw * ci]
   const float* bias = nullptr;        // [co] or null
+  const float* residual = nullptr;    // [ho, wo, co] or null: y = residual + conv (may alias y)
   float* y = nullptr;
   int64_t m_begin = 0, m_end = 0;
   void* scratch = nullptr;            // conv2d_scratch_bytes(...) per calling thread

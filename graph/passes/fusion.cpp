@@ -93,7 +93,7 @@ void merge_projections(Graph& graph, PassContext& ctx) {
   graph = copier.finish();
 }
 
-// Rules 2-5: one node absorbs its single-reader producers.
+// Rules 2-7: one node absorbs its single-reader producers.
 void fuse_epilogues(Graph& graph, PassContext& ctx) {
   const std::vector<int> uses = use_counts(graph);
   auto single = [&](ValueId id) { return uses[id] == 1; };
@@ -106,7 +106,13 @@ void fuse_epilogues(Graph& graph, PassContext& ctx) {
   };
   std::map<const Node*, Rewrite> rewrites;
   for (const Node& n : graph.nodes()) {
-    if (n.op == Op::GeluTanh) {
+    if (n.op == Op::SiLU) {  // SiLU(RMSNorm(x, w)): a conv block's pre-activation
+      const Node* norm = producer(graph, n.inputs[0]);
+      if (norm && norm->op == Op::RMSNorm && single(norm->output)) {
+        rewrites[&n] = {Op::RMSNormSiLU, norm->inputs, norm->attrs, "fusion.rms_norm_silu"};
+        absorbed[norm->output] = true;
+      }
+    } else if (n.op == Op::GeluTanh) {
       const Node* lin = producer(graph, n.inputs[0]);
       if (lin && plain_linear(graph, *lin) && single(lin->output)) {
         rewrites[&n] = {Op::LinearGeluTanh, lin->inputs, {}, "fusion.linear_gelu"};
@@ -127,6 +133,15 @@ void fuse_epilogues(Graph& graph, PassContext& ctx) {
           absorbed[mul->output] = absorbed[lin->output] = true;
           done = true;
         }
+      }
+      if (done) continue;
+      for (int side = 0; side < 2 && !done; ++side) {  // Add(r, Conv2d(x, w, b)) in either order
+        const Node* conv = producer(graph, n.inputs[1 - side]);
+        if (!conv || conv->op != Op::Conv2d || conv->inputs.size() != 3 || !single(conv->output)) continue;
+        if (graph.value(conv->inputs[1]).role != Role::Weight || graph.value(n.inputs[side]).shape != graph.value(conv->output).shape) continue;
+        rewrites[&n] = {Op::Conv2dResidual, {conv->inputs[0], conv->inputs[1], conv->inputs[2], n.inputs[side]}, conv->attrs, "fusion.conv_residual"};
+        absorbed[conv->output] = true;
+        done = true;
       }
       if (done) continue;
       for (int side = 0; side < 2 && !done; ++side) {  // Add(Mul(LayerNorm(x), s), t)

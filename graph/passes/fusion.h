@@ -9,6 +9,8 @@
 //   3. Add(r, Mul(g, Linear(x, W, b))), g of shape [N]          -> LinearGatedResidual(x, W, b, r, g)
 //   4. Add(Mul(LayerNorm(x), s), t), LayerNorm without affine   -> LayerNormScaleShift(x, s, t)
 //   5. Rope(RMSNorm(x, w), cos, sin)                            -> RMSNormRope(x, w, cos, sin)
+//   6. SiLU(RMSNorm(x, w))                                      -> RMSNormSiLU(x, w)     (the VAE's conv blocks)
+//   7. Add(r, Conv2d(x, W, b)), r of the conv's shape           -> Conv2dResidual(x, W, b, r)
 // Outputs keep their names. Reports "fusion.<rule>" counts.
 #pragma once
 

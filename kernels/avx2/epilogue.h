@@ -61,6 +61,10 @@ inline void store_tile(const Out& out, __m256 (&acc)[MR][2]) {
         }
       }
       break;
+    case Epilogue::residual:
+      for (int h = 0; h < 2; ++h)
+        for (int r = 0; r < MR; ++r) acc[r][h] = _mm256_add_ps(load(g.residual + (out.row + r) * g.ldc + out.col + 8 * h, h), acc[r][h]);
+      break;
   }
   for (int r = 0; r < MR; ++r) {
     float* c = g.c + (out.row + r) * g.ldc + out.col;

@@ -61,6 +61,11 @@ inline void store_tile(const Out& out, __m512 (&acc)[MR][NP]) {
         }
       }
       break;
+    case Epilogue::residual:
+      for (int p = 0; p < NP; ++p)
+        for (int r = 0; r < MR; ++r)
+          acc[r][p] = _mm512_add_ps(_mm512_maskz_loadu_ps(mask[p], g.residual + (out.row + r) * g.ldc + out.col + 16 * p), acc[r][p]);
+      break;
   }
   for (int r = 0; r < MR; ++r) {
     float* c = g.c + (out.row + r) * g.ldc + out.col;

@@ -28,6 +28,7 @@ inline void store_tile(const GemmArgs& args, const float (&acc)[Rows][kPanel], i
         case Epilogue::gated_residual:
           c[j] = args.residual[(row + r) * args.ldc + col + j] + args.gate[col + j] * v;
           break;
+        case Epilogue::residual: c[j] = args.residual[(row + r) * args.ldc + col + j] + v; break;
       }
     }
   }

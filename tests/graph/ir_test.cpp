@@ -138,6 +138,10 @@ TEST(ShapeInferenceTable, EveryOpOfOpsDefHasACase) {
       case Op::Conv2d:  // 3x3 stride 2, padded only at the bottom and right (the VAE's downsampling)
         inputs = {x({6, 4, 3}), x({5, 3, 3, 3}), x({5})}, attrs.set("stride", 2.0).set("pad", Shape{0, 0, 1, 1}), expected = {3, 2, 5};
         break;
+      case Op::Conv2dResidual:
+        inputs = {x({6, 4, 3}), x({5, 3, 3, 3}), x({5}), x({6, 4, 5})}, attrs.set("stride", 1.0).set("pad", Shape{1, 1, 1, 1}), expected = {6, 4, 5};
+        break;
+      case Op::RMSNormSiLU: inputs = {x({2, 3}), x({3})}, attrs.set("eps", 1e-5), expected = {2, 3}; break;
       case Op::AvgPool2d: inputs = {x({4, 6, 3})}, attrs.set("kernel", 2.0), expected = {2, 3, 3}; break;
       case Op::Transpose: inputs = {x({2, 3, 4})}, attrs.set("perm", Shape{2, 0, 1}), expected = {4, 2, 3}; break;
       case Op::LinearGeluTanh: inputs = {x({2, 3}), x({4, 3}), x({4})}, expected = {2, 4}; break;

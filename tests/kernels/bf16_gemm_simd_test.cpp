@@ -65,6 +65,7 @@ struct Problem {
           out = 0.5 * v * (1.0 + std::tanh(std::sqrt(2.0 / M_PI) * (v + 0.044715 * v * v * v)));
         if (epilogue == Epilogue::silu) out = v / (1.0 + std::exp(-v));
         if (epilogue == Epilogue::gated_residual) out = residual[i * ldc + j] + double(gate[j]) * v;
+        if (epilogue == Epilogue::residual) out = residual[i * ldc + j] + v;
         c[i * ldc + j] = static_cast<float>(out);
       }
     return c;
@@ -72,7 +73,7 @@ struct Problem {
 };
 
 constexpr Epilogue kEpilogues[] = {Epilogue::none, Epilogue::bias, Epilogue::gelu_tanh, Epilogue::silu,
-                                   Epilogue::gated_residual};
+                                   Epilogue::gated_residual, Epilogue::residual};
 
 class Bf16GemmSimd : public ::testing::TestWithParam<GemmCase> {};
 

@@ -105,6 +105,27 @@ TEST_P(Conv2dKernel, PixelRangesReproduceTheWholeCall) {
   }
 }
 
+TEST_P(Conv2dKernel, AddsTheSkipConnectionInPlace) {  // y = residual + conv, the residual read from y itself
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
+  const Problem p = make({12, 10, 16, 20, 3, 1, {1, 1, 1, 1}}, 31);
+  const std::vector<float> conv = reference(p), skip = random_floats(conv.size(), 32);
+  for (const bool bf16 : {false, true}) {
+    std::vector<float> y = skip;
+    std::vector<float> scratch(kernels::conv2d_scratch_bytes(3, 3, 16, 20) / sizeof(float) + 1);
+    kernels::Conv2dArgs a;
+    a.h = 12, a.w = 10, a.ci = 16, a.ho = p.ho, a.wo = p.wo, a.co = 20, a.kh = a.kw = 3, a.pad_top = a.pad_left = 1;
+    a.x = p.x.data();
+    a.weight = bf16 ? static_cast<const void*>(p.packed_bf16.data()) : static_cast<const void*>(p.packed_f32.data());
+    a.bias = p.b.data(), a.residual = y.data(), a.y = y.data();
+    a.m_begin = 0, a.m_end = p.ho * p.wo;
+    a.scratch = scratch.data(), a.scratch_bytes = scratch.size() * sizeof(float);
+    kernels::conv2d(a, bf16 ? table().bf16_gemm : table().f32_gemm);
+    std::vector<float> want(conv.size());
+    for (size_t i = 0; i < want.size(); ++i) want[i] = skip[i] + conv[i];
+    EXPECT_TRUE(all_close(y, want, bf16 ? testing::kBf16Atol : 1e-5, bf16 ? testing::kBf16Rtol : 1e-4)) << (bf16 ? "bf16" : "f32");
+  }
+}
+
 TEST(Conv2dKernel, WorksWithoutScratch) {  // the kernel's own buffers: the same result
   const ConvCase c{10, 9, 12, 20, 3, 2, {0, 0, 1, 1}};
   std::vector<float> x = random_floats(size_t(c.h * c.w * c.ci), 1), w = random_floats(size_t(c.co * 9 * c.ci), 2);

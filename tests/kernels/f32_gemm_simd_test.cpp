@@ -65,6 +65,7 @@ struct Problem {
         if (epilogue == Epilogue::gelu_tanh) out = gelu_ref(v);
         if (epilogue == Epilogue::silu) out = silu_ref(v);
         if (epilogue == Epilogue::gated_residual) out = residual[i * ldc + j] + double(gate[j]) * v;
+        if (epilogue == Epilogue::residual) out = residual[i * ldc + j] + v;
         c[i * ldc + j] = static_cast<float>(out);
       }
     return c;
@@ -72,7 +73,7 @@ struct Problem {
 };
 
 constexpr Epilogue kEpilogues[] = {Epilogue::none, Epilogue::bias, Epilogue::gelu_tanh, Epilogue::silu,
-                                   Epilogue::gated_residual};
+                                   Epilogue::gated_residual, Epilogue::residual};
 
 class F32GemmSimd : public ::testing::TestWithParam<Isa> {};
 
@@ -168,7 +169,7 @@ TEST_P(F32GemmSimd, ActivationsAndSpecialValues) {
       double want = v;
       if (e == Epilogue::gelu_tanh) want = gelu_ref(v);
       if (e == Epilogue::silu) want = silu_ref(v);
-      if (e == Epilogue::gated_residual) want = 0.5 + v;
+      if (e == Epilogue::gated_residual || e == Epilogue::residual) want = 0.5 + v;
       const double got = c[i];
       if (std::isnan(want) || std::isinf(want)) {
         EXPECT_TRUE(std::isnan(want) ? std::isnan(got) : got == want)

@@ -45,6 +45,7 @@ const EpilogueCase kEpilogues[] = {
     {Epilogue::bias, true},       {Epilogue::bias, false},
     {Epilogue::gelu_tanh, true},  {Epilogue::gelu_tanh, false}, {Epilogue::silu, true},
     {Epilogue::silu, false},      {Epilogue::gated_residual, true}, {Epilogue::gated_residual, false},
+    {Epilogue::residual, true},   {Epilogue::residual, false},
 };
 
 const char* epilogue_name(Epilogue e) {
@@ -54,6 +55,7 @@ const char* epilogue_name(Epilogue e) {
     case Epilogue::gelu_tanh: return "gelu_tanh";
     case Epilogue::silu: return "silu";
     case Epilogue::gated_residual: return "gated_residual";
+    case Epilogue::residual: return "residual";
   }
   return "?";
 }
@@ -106,6 +108,7 @@ struct Problem {
           case Epilogue::gelu_tanh: r = 0.5 * v * (1.0 + std::tanh(std::sqrt(2.0 / M_PI) * (v + 0.044715 * v * v * v))); break;
           case Epilogue::silu: r = v / (1.0 + std::exp(-v)); break;
           case Epilogue::gated_residual: r = double(residual[size_t(i * ldc + j)]) + double(gate[size_t(j)]) * v; break;
+          case Epilogue::residual: r = double(residual[size_t(i * ldc + j)]) + v; break;
         }
         out[size_t(i * n + j)] = static_cast<float>(r);
       }
@@ -121,6 +124,7 @@ struct Problem {
     g.c = c, g.ldc = ldc;
     g.epilogue = e.epilogue;
     if (e.epilogue == Epilogue::gated_residual) g.residual = residual.data(), g.gate = gate.data();
+    if (e.epilogue == Epilogue::residual) g.residual = residual.data();
     g.n_begin = n_begin, g.n_end = n_end;
     return g;
   }

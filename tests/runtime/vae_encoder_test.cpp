@@ -12,6 +12,7 @@
 #include "engine/plan.h"
 #include "engine/reference_executor.h"
 #include "graph/builders/wan_vae.h"
+#include "graph/passes/fusion.h"
 #include "importer/safetensors.h"
 #include "importer/synth.h"
 #include "importer/wan_vae.h"
@@ -125,16 +126,23 @@ TEST_P(VaeEncoderPlan, MatchesTheReferenceExecutor) {
     const TensorMap in = {{"pixels", Tensor::from_f32({3, 1, h, w}, testing::random_floats(size_t(3 * h * w), 9))}};
     const Tensor want = run_reference(g, vae.weights, in).at("obs_latent");
     EXPECT_EQ(want.shape(), (Shape{6, 1, h / 16, w / 16}));
-    for (const DType dtype : {DType::F32, DType::BF16}) {
-      WeightStorePacked weights(vae.weights, dtype);
-      ThreadPool pool(2);
-      Arena arena;
-      auto plan = Plan::build(g, weights, PlanOptions{dtype, GetParam(), 2, {}});
-      const Tensor got = run_plan(*plan, in, arena, pool).at("obs_latent");
-      if (dtype == DType::F32) EXPECT_TRUE(all_close(got, want, 1e-5, 1e-4)) << h << " x " << w;
-      else EXPECT_TRUE(all_close(got, want, testing::kBf16Atol * 5, testing::kBf16Rtol * 5)) << "bf16 " << h << " x " << w;
-      EXPECT_GT(plan->stats().flops, 0);
-    }
+    // As built, and as the compiler fuses it (RMSNormSiLU, Conv2dResidual with the skip written over in place).
+    Graph fused = g;
+    PassContext ctx;
+    ctx.weights = &vae.weights;
+    run_fusion(fused, ctx);
+    for (const Graph* graph : {&g, static_cast<const Graph*>(&fused)})
+      for (const DType dtype : {DType::F32, DType::BF16}) {
+        WeightStorePacked weights(vae.weights, dtype);
+        ThreadPool pool(2);
+        Arena arena;
+        auto plan = Plan::build(*graph, weights, PlanOptions{dtype, GetParam(), 2, {}});
+        const Tensor got = run_plan(*plan, in, arena, pool).at("obs_latent");
+        const char* which = graph == &g ? "unfused" : "fused";
+        if (dtype == DType::F32) EXPECT_TRUE(all_close(got, want, 1e-5, 1e-4)) << which << " " << h << " x " << w;
+        else EXPECT_TRUE(all_close(got, want, testing::kBf16Atol * 5, testing::kBf16Rtol * 5)) << which << " bf16 " << h << " x " << w;
+        EXPECT_GT(plan->stats().flops, 0);
+      }
   }
 }
 

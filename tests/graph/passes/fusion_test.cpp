@@ -4,7 +4,13 @@
 #include "graph/passes/dead_code.h"
 #include "graph/passes/hoisting.h"
 #include "graph/passes/lora_fusion.h"
+#include "graph/builders/wan_vae.h"
+#include "importer/safetensors.h"
+#include "importer/wan_vae.h"
 #include "tests/graph/passes/pass_test_util.h"
+#include "tests/kernels/kernel_test_util.h"
+#include "tests/runtime/vae_checkpoint.h"
+#include "tests/test_util.h"
 
 namespace wam {
 namespace {
@@ -67,6 +73,26 @@ TEST(Fusion, LeavesNearMissesAlone) {
   EXPECT_EQ(g.nodes().size(), 5u);
   const TensorMap after = run_reference(g, weights, in);
   for (const auto& [name, t] : before) EXPECT_TRUE(all_close(after.at(name), t, 0, 0)) << name;
+}
+
+// The Wan2.2 VAE encoder's blocks: every RMS-norm + SiLU pre-activation (two per residual block, and the head's)
+// and every conv whose output only meets a skip connection (each block's second conv, and the downsampling
+// conv of stages 0-2 with its shortcut) fuse; the graph computes the same, bit for bit on the reference.
+TEST(Fusion, FusesTheVaeEncodersNormsAndSkipConnections) {
+  const testing::TempDir dir;
+  write_safetensors(dir / "vae.safetensors", testing::vae_checkpoint(8, 4, 21), {});
+  const WanVaeEncoder vae = load_wan_vae_encoder(dir / "vae.safetensors");
+  Graph g = build_wan_vae_encoder({vae.dim, vae.z, 32, 48, {0, 0.5f, -0.5f, 1}, {1, 2, 0.5f, 1}});
+  const TensorMap in = {{"pixels", Tensor::from_f32({3, 1, 32, 48}, testing::random_floats(3 * 32 * 48, 3))}};
+  const Tensor before = run_reference(g, vae.weights, in).at("obs_latent");
+  PassContext ctx;
+  ctx.weights = &vae.weights;
+  run_fusion(g, ctx);
+  EXPECT_EQ(ctx.report["fusion.rms_norm_silu"], 21);
+  EXPECT_EQ(ctx.report["fusion.conv_residual"], 13);
+  EXPECT_EQ(count_ops(g, Op::SiLU), 0);
+  const Tensor after = run_reference(g, vae.weights, in).at("obs_latent");
+  EXPECT_EQ(after.to_f32(), before.to_f32());
 }
 
 }  // namespace
