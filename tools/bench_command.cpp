@@ -15,6 +15,7 @@
 #include "base/error.h"
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
+#include "runtime/image_file.h"
 #include "runtime/policy.h"
 #include "tools/bench_plot.h"
 #include "tools/budget_list.h"
@@ -35,6 +36,7 @@ json percentiles(std::vector<double> v) {
 // What one row measures over its timed calls.
 struct Samples {
   std::vector<double> prologue_ms, step_ms, call_ms, scheduler_ms;
+  std::vector<double> canvas_ms, encoder_ms;  // with --images: each call's canvas and encoder (in call_ms)
   std::map<int, int> budgets;
   double evaluations = 0;
   int calls = 0;
@@ -44,9 +46,10 @@ struct Samples {
 }  // namespace
 
 Command add_bench_command(CLI::App& app) {
-  auto* cmd = app.add_subcommand("bench", "time prologue, steps and whole calls of a bundle per budget and per policy");
+  auto* cmd = app.add_subcommand("bench", "time prologue, steps and whole calls of a bundle per budget and per policy (with --images, the canvas and the image encoder too)");
   struct Args {
     std::string model, budgets = "1-10", policies, json_file, isa, plot, trace;
+    std::vector<std::string> images;
     int calls = 20, warmup = 3, threads = ThreadPool::default_threads();
     double pause_s = 0;
     bool mlock = false;
@@ -57,6 +60,10 @@ Command add_bench_command(CLI::App& app) {
   cmd->add_option("--policy", a->policies,
                   "policies to time over varied inputs: adaptive,gate (default: both; adaptive only if the bundle has a "
                   "scheduler, gate only if it has its ECDFs)");
+  cmd->add_option("--images", a->images,
+                  "camera images (PNG or JPEG), one per camera in the order of observation.canvas.cameras (comma-separated "
+                  "or repeated): every call builds their canvas and encodes it to obs_latent (a bundle converted with --vae)")
+      ->delimiter(',');
   cmd->add_option("--calls", a->calls, "timed calls per row")->default_val(20);
   cmd->add_option("--warmup", a->warmup, "untimed calls first, per row")->default_val(3);
   cmd->add_option("--threads", a->threads, "threads of the engine's pool");
@@ -80,6 +87,22 @@ Command add_bench_command(CLI::App& app) {
     if (const size_t off = model->bundle().misaligned_packed_weights())
       std::cerr << "bench: " << off << " of " << model->bundle().packed_weights().size() << " packed weights in " << a->model
                 << " are not 64-byte aligned (written by an older wam): its GEMMs run slower; convert it again\n";
+    // --images: read once; every call (warm-up and timed) builds the canvas and runs the encoder on them.
+    std::vector<RgbImage> frames;
+    std::vector<CameraImage> cameras;
+    if (!a->images.empty()) {
+      model->encoder();  // names --vae when the bundle has none
+      const size_t expected = config.canvas->cameras.size();
+      if (a->images.size() != expected) {
+        std::string names;
+        for (const auto& camera : config.canvas->cameras) names += (names.empty() ? "" : ", ") + camera.name;
+        fail("--images: ", a->images.size(), " image", a->images.size() == 1 ? "" : "s", ", expected ", expected, " (one per camera: ",
+             names, ")");
+      }
+      for (const std::string& path : a->images) frames.push_back(read_rgb_image(path));
+      for (const RgbImage& f : frames) cameras.push_back({f.pixels.data(), f.height, f.width, 3 * f.width});
+    }
+    const bool images = !cameras.empty();
     std::vector<Policy> rows;
     for (int k : parse_budget_list(a->budgets)) rows.push_back({Policy::Kind::fixed, k});
     const bool has_gate = model->bundle().stats().has_gate();
@@ -109,8 +132,15 @@ Command add_bench_command(CLI::App& app) {
               << a->warmup << " warm-up" << (a->pause_s > 0 ? cat(", each after a pause of ", a->pause_s, " s") : std::string())
               << "; rows interleaved call by call (round-robin, each round's inputs shared by every row, seed = round, one "
                  "instruction for the whole run, as in an episode); weights "
-              << (a->mlock ? "locked in memory (--mlock)" : "not locked") << "\n"
-              << std::left << std::setw(10) << "policy" << std::setw(9) << "budget" << std::setw(13) << "prologue p50" << std::setw(10)
+              << (a->mlock ? "locked in memory (--mlock)" : "not locked")
+              << (images ? cat("; every call encodes ", cameras.size(), " camera images (canvas ", config.canvas->height, " x ",
+                               config.canvas->width, ", the VAE encoder's ", std::setprecision(4),
+                               double(model->encoder().stats().flops) / 1e9, " GFLOP)")
+                         : std::string())
+              << "\n"
+              << std::left << std::setw(10) << "policy" << std::setw(9) << "budget";
+    if (images) std::cout << std::setw(11) << "canvas p50" << std::setw(13) << "encoder p50";
+    std::cout << std::setw(13) << "prologue p50" << std::setw(10)
               << "step p50" << std::setw(10) << "step p99" << std::setw(10) << "call p50" << std::setw(10) << "call p90" << std::setw(10)
               << "call p99" << std::setw(9) << "p99/p50" << std::setw(11) << "sched p50" << "step GFLOP/s\n";
     const bool tty = isatty(STDERR_FILENO);  // a live progress line on a terminal, a line per call round otherwise
@@ -152,7 +182,9 @@ Command add_bench_command(CLI::App& app) {
         // Idle as a robot is between episodes: what the host does to an idle process's memory then shows in the
         // call (docs/performance.md, "The first call after a pause").
         if (call >= a->warmup && a->pause_s > 0) std::this_thread::sleep_for(std::chrono::duration<double>(a->pause_s));
-        session.run(input_views(in), out.view, options);
+        Inputs views = input_views(in);
+        if (images) views.obs_latent = {}, views.images = cameras;  // the images' latent, not the generated one
+        session.run(views, out.view, options);
         if (call < a->warmup) continue;
         const Outputs& o = out.view;
         Samples& s = samples[row];
@@ -160,10 +192,12 @@ Command add_bench_command(CLI::App& app) {
         s.step_ms.insert(s.step_ms.end(), o.step_ms.begin(), o.step_ms.end());
         s.call_ms.push_back(o.call_ms);
         s.scheduler_ms.push_back(o.scheduler_ms);
+        if (images) s.canvas_ms.push_back(o.canvas_ms), s.encoder_ms.push_back(o.encoder_ms);
         ++s.budgets[o.budget];
         s.evaluations += o.evaluations;
         ++s.calls;
-        s.plot.push_back({o.budget, o.call_ms, o.prologue_ms, std::accumulate(o.step_ms.begin(), o.step_ms.end(), 0.0), o.scheduler_ms});
+        s.plot.push_back({o.budget, o.call_ms, o.prologue_ms, std::accumulate(o.step_ms.begin(), o.step_ms.end(), 0.0), o.scheduler_ms,
+                          o.canvas_ms, o.encoder_ms});
         sequence[row].push_back(position++);
       }
     }
@@ -183,21 +217,29 @@ Command add_bench_command(CLI::App& app) {
         histogram[std::to_string(k)] = n;
       }
       const double p50 = call["p50"].get<double>();
+      const json canvas = images ? percentiles(s.canvas_ms) : json(nullptr), encoder = images ? percentiles(s.encoder_ms) : json(nullptr);
       std::cout << std::left << std::setw(10) << (policy.kind == Policy::Kind::fixed ? "fixed" : name) << std::setw(9)
                 << (policy.kind == Policy::Kind::fixed ? std::to_string(policy.budget) : cat(std::setprecision(3), mean_budget, " avg"))
-                << std::setprecision(4) << std::setw(13) << pro["p50"].get<double>() << std::setw(10) << step["p50"].get<double>()
+                << std::setprecision(4);
+      if (images) std::cout << std::setw(11) << canvas["p50"].get<double>() << std::setw(13) << encoder["p50"].get<double>();
+      std::cout << std::setw(13) << pro["p50"].get<double>() << std::setw(10) << step["p50"].get<double>()
                 << std::setw(10) << step["p99"].get<double>() << std::setw(10) << p50 << std::setw(10) << call["p90"].get<double>()
                 << std::setw(10) << call["p99"].get<double>() << std::setw(9) << call["p99"].get<double>() / p50 << std::setw(11)
                 << sched["p50"].get<double>() << gflops << "\n";
+      json j;
       if (policy.kind == Policy::Kind::fixed) {
-        fixed_rows.push_back({{"budget", policy.budget}, {"evaluations", s.evaluations / s.calls}, {"prologue_ms", pro}, {"step_ms", step},
-                              {"call_ms", call}, {"step_gflops", gflops}, {"sequence", sequence[row]}});
+        j = {{"budget", policy.budget}, {"evaluations", s.evaluations / s.calls}, {"prologue_ms", pro}, {"step_ms", step},
+             {"call_ms", call}, {"step_gflops", gflops}, {"sequence", sequence[row]}};
       } else {
-        policy_rows.push_back({{"policy", name}, {"mean_budget", mean_budget}, {"mean_evaluations", s.evaluations / s.calls},
-                               {"budget_histogram", histogram}, {"scheduler_ms", sched},
-                               {"scheduler_share", sched["p50"].get<double>() / p50}, {"prologue_ms", pro}, {"step_ms", step},
-                               {"call_ms", call}, {"sequence", sequence[row]}});
+        j = {{"policy", name}, {"mean_budget", mean_budget}, {"mean_evaluations", s.evaluations / s.calls},
+             {"budget_histogram", histogram}, {"scheduler_ms", sched}, {"scheduler_share", sched["p50"].get<double>() / p50},
+             {"prologue_ms", pro}, {"step_ms", step}, {"call_ms", call}, {"sequence", sequence[row]}};
       }
+      if (images) {  // both inside call_ms
+        j["canvas_ms"] = canvas, j["encoder_ms"] = encoder;
+        j["encoder_gflops"] = double(model->encoder().stats().flops) / (encoder["p50"].get<double>() * 1e6);
+      }
+      (policy.kind == Policy::Kind::fixed ? fixed_rows : policy_rows).push_back(std::move(j));
     }
     for (const auto& p : policy_rows)
       std::cout << p["policy"].get<std::string>() << " budgets " << p["budget_histogram"].dump() << ", scheduler "
@@ -214,7 +256,10 @@ Command add_bench_command(CLI::App& app) {
     if (!a->json_file.empty()) {
       json j = {{"isa", std::string(kernels::isa_name(model->isa()))}, {"threads", a->threads}, {"calls", a->calls},
                 {"warmup", a->warmup}, {"pause_s", a->pause_s}, {"mlock", a->mlock}, {"interleaved", true}, {"budgets", fixed_rows},
-                {"policies", policy_rows}, {"instruction", instruction}};
+                {"policies", policy_rows}, {"instruction", instruction}, {"images", nullptr}};
+      if (images)
+        j["images"] = {{"files", a->images}, {"canvas", {config.canvas->height, config.canvas->width}},
+                       {"encoder_flops", model->encoder().stats().flops}};
       if (profiler) j["profile"] = profiler->summary();
       write_file_atomically(a->json_file, j.dump(2) + "\n");
     }
@@ -231,7 +276,8 @@ Command add_bench_command(CLI::App& app) {
       write_latency_plot(a->plot, plot_rows,
                          {.cpu = host_cpu_model(), .isa = std::string(kernels::isa_name(model->isa())), .threads = a->threads,
                           .bundle = fs::path(a->model).filename().string(), .gemm_dtype = dtype, .bundle_bytes = model->bundle().file_size(),
-                          .calls = a->calls, .warmup = a->warmup, .interleaved = true, .mlock = a->mlock, .pause_s = a->pause_s});
+                          .calls = a->calls, .warmup = a->warmup, .interleaved = true, .mlock = a->mlock, .pause_s = a->pause_s,
+                          .images = int(cameras.size())});
     }
     return 0;
   }};

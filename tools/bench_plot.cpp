@@ -31,6 +31,8 @@ struct Summary {
   double k = 0, k10 = 0, k90 = 0;  // mean budget; p10 and p90 of the budgets run
   double call50 = 0, call10 = 0, call90 = 0;
   double prologue50 = 0, steps50 = 0, scheduler50 = 0;
+  double canvas50 = 0, encoder50 = 0;
+  double parts() const { return canvas50 + encoder50 + prologue50 + scheduler50 + steps50; }
 };
 
 Summary summarize(const PlotRow& row) {
@@ -38,15 +40,17 @@ Summary summarize(const PlotRow& row) {
   Summary s;
   s.label = row.label;
   s.fixed = row.fixed;
-  std::vector<double> k, call, prologue, steps, scheduler;
+  std::vector<double> k, call, prologue, steps, scheduler, canvas, encoder;
   for (const PlotCall& c : row.calls) {
     k.push_back(c.budget), call.push_back(c.call_ms), prologue.push_back(c.prologue_ms);
     steps.push_back(c.steps_ms), scheduler.push_back(c.scheduler_ms);
+    canvas.push_back(c.canvas_ms), encoder.push_back(c.encoder_ms);
     s.k += double(c.budget) / double(row.calls.size());
   }
   s.k10 = percentile(k, 0.10), s.k90 = percentile(k, 0.90);
   s.call50 = percentile(call, 0.50), s.call10 = percentile(call, 0.10), s.call90 = percentile(call, 0.90);
   s.prologue50 = percentile(prologue, 0.50), s.steps50 = percentile(steps, 0.50), s.scheduler50 = percentile(scheduler, 0.50);
+  s.canvas50 = percentile(canvas, 0.50), s.encoder50 = percentile(encoder, 0.50);
   return s;
 }
 
@@ -74,8 +78,9 @@ std::string ms_text(double ms) {
 
 const auto font = cv::FONT_HERSHEY_SIMPLEX;
 const cv::Scalar black(0, 0, 0), grey(120, 120, 120), light_grey(225, 225, 225), white(255, 255, 255);
-// BGR: matplotlib's tab10 blue, orange, purple for the parts; red, green, brown, pink for the policies.
+// BGR: matplotlib's tab10 blue, orange, purple, olive, cyan for the parts; red, green, brown, pink for the policies.
 const cv::Scalar prologue_colour(180, 119, 31), steps_colour(14, 127, 255), scheduler_colour(189, 103, 148);
+const cv::Scalar canvas_colour(34, 189, 188), encoder_colour(207, 190, 23);
 const cv::Scalar band_colour(225, 185, 150);
 const cv::Scalar policy_colours[] = {cv::Scalar(40, 39, 214), cv::Scalar(44, 160, 44), cv::Scalar(75, 86, 140), cv::Scalar(194, 119, 227)};
 
@@ -145,7 +150,7 @@ void write_latency_plot(const std::string& path, const std::vector<PlotRow>& row
 
   // Scales: K from 0 (where the steps' line meets the prologue) to past the largest budget; ms from 0.
   double max_k = 1, max_ms = 1e-3;
-  for (const Summary& s : fixed) max_k = std::max(max_k, s.k), max_ms = std::max({max_ms, s.call90, s.prologue50 + s.steps50 + s.scheduler50});
+  for (const Summary& s : fixed) max_k = std::max(max_k, s.k), max_ms = std::max({max_ms, s.call90, s.parts()});
   for (const Summary& s : policies) max_k = std::max(max_k, s.k90), max_ms = std::max(max_ms, s.call90);
   const double k_hi = max_k + 0.7;
   const double ms_step = nice_step(max_ms * 1.04, 7);
@@ -180,7 +185,8 @@ void write_latency_plot(const std::string& path, const std::vector<PlotRow>& row
   for (const Summary& s : fixed) {
     const int x = x_of(s.k);
     double base = 0;
-    for (const auto& [ms, colour] : {std::pair{s.prologue50, prologue_colour}, std::pair{s.scheduler50, scheduler_colour},
+    for (const auto& [ms, colour] : {std::pair{s.canvas50, canvas_colour}, std::pair{s.encoder50, encoder_colour},
+                                     std::pair{s.prologue50, prologue_colour}, std::pair{s.scheduler50, scheduler_colour},
                                      std::pair{s.steps50, steps_colour}}) {
       if (ms <= 0) continue;
       cv::rectangle(image, cv::Point(x - bar_half, y_of(base + ms)), cv::Point(x + bar_half, y_of(base)), colour, cv::FILLED);
@@ -253,6 +259,8 @@ void write_latency_plot(const std::string& path, const std::vector<PlotRow>& row
   };
   legend_line("fixed budgets, p50 of each part:", black, 0.5);
   y += 4;
+  const bool any_images = std::any_of(fixed.begin(), fixed.end(), [](const Summary& s) { return s.canvas50 + s.encoder50 > 0; });
+  if (any_images) swatch(canvas_colour, "canvas (camera images)"), swatch(encoder_colour, "image encoder (VAE)");
   swatch(prologue_colour, "prologue");
   swatch(steps_colour, "steps (all K evaluations)");
   const bool any_scheduler = std::any_of(fixed.begin(), fixed.end(), [](const Summary& s) { return s.scheduler50 > 0; });
@@ -280,6 +288,8 @@ void write_latency_plot(const std::string& path, const std::vector<PlotRow>& row
     y += 21;
     legend_line(cat("mean K ", number(s.k), " (K ", number(s.k10), "-", number(s.k90), ")"), black);
     legend_line(cat("call ", ms_text(s.call50), " ms (", ms_text(s.call10), "-", ms_text(s.call90), ")"), black);
+    if (s.canvas50 + s.encoder50 > 0)
+      legend_line(cat("canvas ", ms_text(s.canvas50), ", encoder ", ms_text(s.encoder50), " ms"), grey);
     legend_line(cat("prologue ", ms_text(s.prologue50), ", ", s.scheduler50 > 0 ? cat("scheduler ", ms_text(s.scheduler50), ", ") : std::string(),
                     "steps ", ms_text(s.steps50), " ms"),
                 grey);
@@ -290,7 +300,9 @@ void write_latency_plot(const std::string& path, const std::vector<PlotRow>& row
   const std::string host = cat("host: ", context.cpu.empty() ? std::string("unknown CPU") : context.cpu, "; kernels ", context.isa,
                                ", ", context.threads, context.threads == 1 ? " thread" : " threads");
   const std::string bundle = cat("bundle: ", context.bundle, ", GEMM weights ", context.gemm_dtype, ", ",
-                                 number(double(context.bundle_bytes) / 1e9), " GB", context.mlock ? ", locked in memory (--mlock)" : ", not locked in memory");
+                                 number(double(context.bundle_bytes) / 1e9), " GB", context.mlock ? ", locked in memory (--mlock)" : ", not locked in memory",
+                                 context.images > 0 ? cat("; every call encodes ", context.images, " camera images (canvas + VAE encoder)")
+                                                    : std::string());
   const std::string method =
       cat(context.interleaved ? "rows interleaved call by call (round-robin over rows, each round's inputs shared): "
                               : "rows run one after another: ",

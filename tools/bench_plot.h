@@ -1,6 +1,7 @@
 // `wam bench --plot`: call latency against budget K (drawn with OpenCV), with what a reader needs to judge it:
-// - each fixed budget: a bar stacking the p50, over its calls, of the prologue, the steps (the sum of a call's
-//   denoiser evaluations) and the scheduler (where the row runs one); across it a tick at the p50 call latency
+// - each fixed budget: a bar stacking the p50, over its calls, of the canvas and the image encoder (calls with
+//   camera images, `wam bench --images`), the prologue, the steps (the sum of a call's denoiser evaluations) and
+//   the scheduler (where the row runs one), from the bottom up; across it a tick at the p50 call latency
 //   (a gap above the bar is the call's time outside these parts) with its p10-p90 spread as a whisker, and a
 //   band and a line joining the budgets' p10-p90 and p50;
 // - each policy: a point at its mean budget and p50 call latency, with the p10-p90 spread of its calls'
@@ -22,6 +23,8 @@ struct PlotCall {
   double prologue_ms = 0;
   double steps_ms = 0;      // the sum of its denoiser evaluations (Outputs::step_ms; the preview included)
   double scheduler_ms = 0;  // 0 where the row runs no scheduler
+  double canvas_ms = 0;     // building the camera canvas (calls with images; 0 otherwise)
+  double encoder_ms = 0;    // the VAE encoder on it (calls with images; 0 otherwise)
 };
 
 struct PlotRow {
@@ -42,6 +45,7 @@ struct PlotContext {
   bool interleaved = true;    // the rows ran interleaved call by call (round-robin over rows, shared inputs)
   bool mlock = false;         // the weights were locked in memory
   double pause_s = 0;         // idle before each timed call
+  int images = 0;             // camera images encoded by every call (0: obs_latent given)
 };
 
 inline constexpr int kLatencyPlotWidth = 1200, kLatencyPlotHeight = 800;

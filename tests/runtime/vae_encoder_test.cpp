@@ -15,63 +15,14 @@
 #include "importer/wan_vae.h"
 #include "tests/kernels/kernel_test_util.h"
 #include "tests/test_util.h"
+#include "tests/wan_vae_checkpoint.h"
 
 namespace wam {
 namespace {
 
 namespace fs = std::filesystem;
 using testing::all_close;
-
-// A checkpoint in upstream's names and 3D shapes, base width d, z latent channels, random values.
-std::vector<std::pair<std::string, Tensor>> checkpoint(int64_t d, int64_t z, uint32_t seed, const std::string& prefix = "") {
-  std::vector<std::pair<std::string, Tensor>> t;
-  std::mt19937 rng(seed);
-  auto add = [&](const std::string& name, Shape shape, double scale, double offset = 0) {
-    std::normal_distribution<float> dist(0.0f, 1.0f);
-    std::vector<float> v(size_t(numel(shape)));
-    for (float& x : v) x = float(offset + scale * dist(rng));
-    t.emplace_back(prefix + name, Tensor::from_f32(shape, v));
-  };
-  auto conv3 = [&](const std::string& p, int64_t co, int64_t ci) {
-    add(p + ".weight", {co, ci, 3, 3, 3}, 1.0 / std::sqrt(double(ci * 9)));
-    add(p + ".bias", {co}, 0.1);
-  };
-  auto residual = [&](const std::string& p, int64_t ci, int64_t co) {
-    add(p + "residual.0.gamma", {ci, 1, 1, 1}, 0.1, 1.0);
-    conv3(p + "residual.2", co, ci);
-    add(p + "residual.3.gamma", {co, 1, 1, 1}, 0.1, 1.0);
-    conv3(p + "residual.6", co, co);
-    if (ci != co) add(p + "shortcut.weight", {co, ci, 1, 1, 1}, 1.0 / std::sqrt(double(ci))), add(p + "shortcut.bias", {co}, 0.1);
-  };
-  conv3("encoder.conv1", d, 12);
-  const int64_t dims[] = {d, d, 2 * d, 4 * d, 4 * d};
-  for (int i = 0; i < 4; ++i) {
-    const std::string p = cat("encoder.downsamples.", i, ".downsamples.");
-    residual(p + "0.", dims[i], dims[i + 1]);
-    residual(p + "1.", dims[i + 1], dims[i + 1]);
-    if (i < 3) {
-      add(p + "2.resample.1.weight", {dims[i + 1], dims[i + 1], 3, 3}, 1.0 / std::sqrt(double(9 * dims[i + 1])));
-      add(p + "2.resample.1.bias", {dims[i + 1]}, 0.1);
-      if (i > 0) add(p + "2.time_conv.weight", {dims[i + 1], dims[i + 1], 3, 1, 1}, 0.1), add(p + "2.time_conv.bias", {dims[i + 1]}, 0.1);
-    }
-  }
-  const int64_t c = 4 * d;
-  residual("encoder.middle.0.", c, c);
-  add("encoder.middle.1.norm.gamma", {c, 1, 1}, 0.1, 1.0);
-  add("encoder.middle.1.to_qkv.weight", {3 * c, c, 1, 1}, 1.0 / std::sqrt(double(c)));
-  add("encoder.middle.1.to_qkv.bias", {3 * c}, 0.1);
-  add("encoder.middle.1.proj.weight", {c, c, 1, 1}, 1.0 / std::sqrt(double(c)));
-  add("encoder.middle.1.proj.bias", {c}, 0.1);
-  residual("encoder.middle.2.", c, c);
-  add("encoder.head.0.gamma", {c, 1, 1, 1}, 0.1, 1.0);
-  conv3("encoder.head.2", 2 * z, c);
-  add("conv1.weight", {2 * z, 2 * z, 1, 1, 1}, 1.0 / std::sqrt(double(2 * z)));
-  add("conv1.bias", {2 * z}, 0.1);
-  add("conv2.weight", {z, z, 1, 1, 1}, 0.1);
-  add("conv2.bias", {z}, 0.1);
-  add("decoder.conv1.weight", {4 * d, z, 3, 3, 3}, 0.1);
-  return t;
-}
+using testing::wan_vae_checkpoint;
 
 class VaeFiles : public ::testing::Test {
  protected:
@@ -89,7 +40,7 @@ class VaeFiles : public ::testing::Test {
 };
 
 TEST_F(VaeFiles, ReadsWidthAndLatentFromTheShapesAndKeepsOneFramesTensors) {
-  const WanVaeEncoder vae = load_wan_vae_encoder(write(checkpoint(8, 6, 1)));
+  const WanVaeEncoder vae = load_wan_vae_encoder(write(wan_vae_checkpoint(8, 6, 1)));
   EXPECT_EQ(vae.dim, 8);
   EXPECT_EQ(vae.z, 6);
   EXPECT_FALSE(vae.prefixed);
@@ -104,7 +55,7 @@ TEST_F(VaeFiles, ReadsWidthAndLatentFromTheShapesAndKeepsOneFramesTensors) {
 }
 
 TEST_F(VaeFiles, TakesTheLastTemporalTapInOhwiOrderAndPatchifysChannelOrder) {
-  const auto tensors = checkpoint(8, 6, 2);
+  const auto tensors = wan_vae_checkpoint(8, 6, 2);
   const WanVaeEncoder vae = load_wan_vae_encoder(write(tensors));
   auto source = [&](const std::string& name) {
     for (const auto& [n, t] : tensors)
@@ -124,8 +75,8 @@ TEST_F(VaeFiles, TakesTheLastTemporalTapInOhwiOrderAndPatchifysChannelOrder) {
 }
 
 TEST_F(VaeFiles, ModelPrefixedNamesGiveTheSameWeights) {
-  const WanVaeEncoder plain = load_wan_vae_encoder(write(checkpoint(8, 6, 3)));
-  const WanVaeEncoder prefixed = load_wan_vae_encoder(write(checkpoint(8, 6, 3, "model."), "prefixed.safetensors"));
+  const WanVaeEncoder plain = load_wan_vae_encoder(write(wan_vae_checkpoint(8, 6, 3)));
+  const WanVaeEncoder prefixed = load_wan_vae_encoder(write(wan_vae_checkpoint(8, 6, 3, "model."), "prefixed.safetensors"));
   EXPECT_TRUE(prefixed.prefixed);
   ASSERT_EQ(prefixed.weights.size(), plain.weights.size());
   for (const auto& [name, t] : plain.weights) EXPECT_EQ(prefixed.weights.at(name).to_f32(), t.to_f32()) << name;
@@ -136,7 +87,7 @@ TEST_F(VaeFiles, RefusesWhatIsNotTheWan22VaeNamingTheTensor) {
     std::erase_if(t, [&](const auto& p) { return p.first == name; });
     return t;
   };
-  auto base = checkpoint(8, 6, 4);
+  auto base = wan_vae_checkpoint(8, 6, 4);
   EXPECT_TRUE(refused(without(base, "encoder.middle.1.proj.bias"), {"'encoder.middle.1.proj.bias'", "missing"}));
   auto misshapen = base;
   for (auto& [n, t] : misshapen)
@@ -161,7 +112,7 @@ class VaeEncoderPlan : public ::testing::TestWithParam<kernels::Isa> {};
 TEST_P(VaeEncoderPlan, MatchesTheReferenceExecutor) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   const testing::TempDir dir;
-  write_safetensors(dir / "vae.safetensors", checkpoint(8, 6, 5), {});
+  write_safetensors(dir / "vae.safetensors", wan_vae_checkpoint(8, 6, 5), {});
   const WanVaeEncoder vae = load_wan_vae_encoder(dir / "vae.safetensors");
   for (const auto& [h, w] : {std::pair<int64_t, int64_t>{64, 48}, {32, 64}}) {
     const Graph g = build_wan_vae_encoder({vae.dim, vae.z, h, w, {0.1f, -0.2f, 0.3f, 0, 0.5f, -0.6f}, {0.5f, 1, 2, 0.25f, 1.5f, 0.75f}});

@@ -5,9 +5,11 @@
 
 #include <gmock/gmock.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
+#include <utility>
 
 #include "tests/test_util.h"
 
@@ -60,6 +62,47 @@ TEST(BenchPlot, WritesAPngOfItsSizeWithBarsPointsAndText) {
   EXPECT_LT(white, size_t(image.total() * 0.95));  // not blank: bars, text, axes
   EXPECT_GT(pixels_of(image, cv::Vec3b(180, 119, 31)), 1000u);  // the prologue's blue
   EXPECT_GT(pixels_of(image, cv::Vec3b(14, 127, 255)), 1000u);  // the steps' orange
+}
+
+// With camera images (wam bench --images) each bar stacks, from the bottom: the canvas (olive), the image
+// encoder (cyan), then the prologue (blue) and the steps; without them neither colour is drawn.
+TEST(BenchPlot, StacksTheCanvasAndTheEncoderUnderThePrologue) {
+  testing::TempDir dir;
+  const std::string path = (dir / "plot.png").string();
+  const cv::Vec3b canvas(34, 189, 188), encoder(207, 190, 23), prologue(180, 119, 31);
+  // The lowest and highest row of `colour` left of the legend (x < 870, the axes' right edge).
+  auto rows_of = [](const cv::Mat& image, const cv::Vec3b& colour) {
+    int lo = image.rows, hi = -1;
+    for (int y = 0; y < image.rows; ++y)
+      for (int x = 0; x < 870; ++x)
+        if (image.at<cv::Vec3b>(y, x) == colour) lo = std::min(lo, y), hi = std::max(hi, y);
+    return std::pair{lo, hi};
+  };
+  {
+    write_latency_plot(path, sample_rows(), sample_context());
+    const cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+    EXPECT_EQ(pixels_of(image, canvas), 0u);
+    EXPECT_EQ(pixels_of(image, encoder), 0u);
+  }
+  std::vector<PlotRow> rows = sample_rows();
+  for (PlotRow& row : rows)
+    for (PlotCall& call : row.calls) call.canvas_ms = 2.0, call.encoder_ms = 6.0, call.call_ms += 8.0;
+  PlotContext context = sample_context();
+  context.images = 3;
+  write_latency_plot(path, rows, context);
+  const cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty());
+  EXPECT_GT(pixels_of(image, canvas), 1000u);
+  EXPECT_GT(pixels_of(image, encoder), 1000u);
+  const auto [canvas_top, canvas_bottom] = rows_of(image, canvas);
+  const auto [encoder_top, encoder_bottom] = rows_of(image, encoder);
+  const auto [prologue_top, prologue_bottom] = rows_of(image, prologue);
+  ASSERT_GE(canvas_bottom, 0);
+  ASSERT_GE(encoder_bottom, 0);
+  ASSERT_GE(prologue_bottom, 0);
+  EXPECT_LT(prologue_bottom, encoder_top);  // y grows downwards: the prologue above the encoder
+  EXPECT_LT(encoder_bottom, canvas_top);    // the encoder above the canvas
+  EXPECT_GT(encoder_bottom - encoder_top, 2 * (canvas_bottom - canvas_top));  // 6 ms against 2 ms
 }
 
 TEST(BenchPlot, DrawsOneRowOfOneCallAndReplacesAnExistingFile) {

@@ -17,9 +17,11 @@
 #include <unistd.h>
 
 #include "importer/safetensors.h"
+#include "runtime/image_file.h"
 #include "tests/safetensors_util.h"
 #include "tests/test_util.h"
 #include "tests/tools/run_wam.h"
+#include "tests/wan_vae_checkpoint.h"
 
 namespace wam {
 namespace {
@@ -466,6 +468,10 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
   std::sort(positions.begin(), positions.end());
   for (int i = 0; i < 15; ++i) EXPECT_EQ(positions[size_t(i)], i);
   EXPECT_NE(r.out.find("rows interleaved call by call"), std::string::npos) << r;
+  // Without --images nothing is encoded: no canvas or encoder parts.
+  EXPECT_TRUE(j["images"].is_null());
+  EXPECT_FALSE(j["budgets"][0].contains("encoder_ms"));
+  EXPECT_EQ(r.out.find("encoder p50"), std::string::npos) << r;
   // The profile of the timed calls: one call event per timed call of every row, ops with FLOPs.
   EXPECT_EQ(j["profile"]["calls"]["fixed"]["count"], 9);
   EXPECT_EQ(j["profile"]["calls"]["adaptive"]["count"], 3);
@@ -478,6 +484,63 @@ TEST_F(Cli, BenchTimesBudgetsAndPoliciesIntoJsonAndAPlot) {
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", (tmp / "x.notanimage").string()}, {"x.notanimage"}));
   const std::string nowhere = (tmp / "no-such-dir" / "plot.png").string();
   EXPECT_TRUE(fails_with({"bench", bundle().string(), "--calls", "1", "--plot", nowhere}, {nowhere, "directory does not exist"}));
+}
+
+// --images: every call, warm-up and timed, builds the canvas of the camera images and encodes it (a bundle
+// converted with --vae: the tiny export and a width-8 VAE); each row reports both parts (p50 / p90 / p99 / max, as
+// the prologue) in the table and the JSON, and the profile has one canvas and one encoder step per timed call.
+TEST_F(Cli, BenchEncodesTheCameraImagesInEveryCall) {
+  const fs::path vae = tmp / "vae.safetensors", encoded = tmp / "encoded.wamb";
+  write_safetensors(vae, testing::wan_vae_checkpoint(8, 8, 11), {});  // z = the tiny preset's video.in_dim
+  Result r = wam({"convert", model().string(), "--vae", vae.string(), "-o", encoded.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  std::vector<std::string> images;
+  for (int i = 0; i < 3; ++i) {  // the tiny robotwin canvas's three cameras, each frame of its own size
+    RgbImage image(30 + 10 * i, 40 + 7 * i);
+    for (size_t p = 0; p < image.pixels.size(); ++p) image.pixels[p] = uint8_t((p * 37 + size_t(i) * 11) % 251);
+    images.push_back((tmp / cat("camera", i, ".png")).string());
+    write_rgb_png(images.back(), image.view());
+  }
+  const std::string list = images[0] + "," + images[1] + "," + images[2];
+  const fs::path json_file = tmp / "bench.json", plot = tmp / "bench.png", trace = tmp / "trace.json";
+  r = wam({"bench", encoded.string(), "--images", list, "--budgets", "1,2", "--policy", "adaptive", "--calls", "3", "--warmup", "1",
+           "--threads", "1", "--json", json_file.string(), "--plot", plot.string(), "--trace", trace.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.out.find("every call encodes 3 camera images (canvas 64 x 96"), std::string::npos) << r;
+  EXPECT_NE(r.out.find("canvas p50"), std::string::npos) << r;
+  EXPECT_NE(r.out.find("encoder p50"), std::string::npos) << r;
+  std::ifstream in(json_file);
+  const auto j = nlohmann::json::parse(in);
+  ASSERT_EQ(j["images"]["files"].size(), 3u) << j["images"].dump();
+  EXPECT_EQ(j["images"]["files"][2], images[2]);
+  EXPECT_EQ(j["images"]["canvas"], json::array({64, 96}));
+  EXPECT_GT(j["images"]["encoder_flops"].get<double>(), 0.0);
+  ASSERT_EQ(j["budgets"].size(), 2u);
+  ASSERT_EQ(j["policies"].size(), 1u);
+  for (const char* kind : {"budgets", "policies"})
+    for (const auto& row : j[kind]) {
+      for (const char* key : {"canvas_ms", "encoder_ms"})
+        for (const char* p : {"p50", "p90", "p99", "max"}) EXPECT_TRUE(row[key].contains(p)) << key << " " << p << " " << row.dump();
+      EXPECT_GT(row["canvas_ms"]["p50"].get<double>(), 0.0) << row.dump();
+      EXPECT_GT(row["encoder_ms"]["p50"].get<double>(), 0.0) << row.dump();
+      EXPECT_GT(row["encoder_gflops"].get<double>(), 0.0) << row.dump();
+      // Each call's call_ms holds its canvas and encoder: call > encoder call by call, so at every rank.
+      EXPECT_GT(row["call_ms"]["p50"].get<double>(), row["encoder_ms"]["p50"].get<double>()) << row.dump();
+      EXPECT_GT(row["call_ms"]["max"].get<double>(), row["encoder_ms"]["max"].get<double>()) << row.dump();
+    }
+  EXPECT_EQ(j["profile"]["steps"]["canvas"]["count"], 9) << j["profile"]["steps"].dump();  // 3 rows x 3 timed calls
+  EXPECT_EQ(j["profile"]["steps"]["encoder"]["count"], 9) << j["profile"]["steps"].dump();
+  EXPECT_GT(j["profile"]["ops"]["Conv2d"]["flops"].get<double>(), 0.0) << j["profile"]["ops"].dump();
+  EXPECT_GT(fs::file_size(plot), 1000u);
+
+  // A bundle without an encoder names --vae; a wrong number of images, or one that is not there, is refused
+  // before any call, naming the flag or the file.
+  EXPECT_TRUE(fails_with({"bench", bundle().string(), "--images", list, "--calls", "1"}, {"has no image encoder", "--vae"}));
+  EXPECT_TRUE(fails_with({"bench", encoded.string(), "--images", images[0] + "," + images[1], "--calls", "1"},
+                         {"--images: 2 images, expected 3", "head, left, right"}));
+  const std::string absent = (tmp / "absent.png").string();
+  EXPECT_TRUE(fails_with({"bench", encoded.string(), "--images", images[0] + "," + images[1] + "," + absent, "--calls", "1"},
+                         {absent}));
 }
 
 // --pause idles before every timed call and says so in the table and the JSON; a bad value is an error.
