@@ -23,7 +23,7 @@
 #include "wam/wam.hpp"
 #include "tests/kernels/kernel_test_util.h"
 #include "tests/test_util.h"
-#include "tests/runtime/vae_checkpoint.h"
+#include "tests/wan_vae_checkpoint.h"
 
 namespace wam {
 namespace {
@@ -47,7 +47,7 @@ class VaeFiles : public ::testing::Test {
 };
 
 TEST_F(VaeFiles, ReadsWidthAndLatentFromTheShapesAndKeepsOneFramesTensors) {
-  const WanVaeEncoder vae = load_wan_vae_encoder(write(testing::vae_checkpoint(8, 6, 1)));
+  const WanVaeEncoder vae = load_wan_vae_encoder(write(testing::wan_vae_checkpoint(8, 6, 1)));
   EXPECT_EQ(vae.dim, 8);
   EXPECT_EQ(vae.z, 6);
   EXPECT_FALSE(vae.prefixed);
@@ -62,7 +62,7 @@ TEST_F(VaeFiles, ReadsWidthAndLatentFromTheShapesAndKeepsOneFramesTensors) {
 }
 
 TEST_F(VaeFiles, TakesTheLastTemporalTapInOhwiOrderAndPatchifysChannelOrder) {
-  const auto tensors = testing::vae_checkpoint(8, 6, 2);
+  const auto tensors = testing::wan_vae_checkpoint(8, 6, 2);
   const WanVaeEncoder vae = load_wan_vae_encoder(write(tensors));
   auto source = [&](const std::string& name) {
     for (const auto& [n, t] : tensors)
@@ -82,8 +82,8 @@ TEST_F(VaeFiles, TakesTheLastTemporalTapInOhwiOrderAndPatchifysChannelOrder) {
 }
 
 TEST_F(VaeFiles, ModelPrefixedNamesGiveTheSameWeights) {
-  const WanVaeEncoder plain = load_wan_vae_encoder(write(testing::vae_checkpoint(8, 6, 3)));
-  const WanVaeEncoder prefixed = load_wan_vae_encoder(write(testing::vae_checkpoint(8, 6, 3, "model."), "prefixed.safetensors"));
+  const WanVaeEncoder plain = load_wan_vae_encoder(write(testing::wan_vae_checkpoint(8, 6, 3)));
+  const WanVaeEncoder prefixed = load_wan_vae_encoder(write(testing::wan_vae_checkpoint(8, 6, 3, "model."), "prefixed.safetensors"));
   EXPECT_TRUE(prefixed.prefixed);
   ASSERT_EQ(prefixed.weights.size(), plain.weights.size());
   for (const auto& [name, t] : plain.weights) EXPECT_EQ(prefixed.weights.at(name).to_f32(), t.to_f32()) << name;
@@ -94,7 +94,7 @@ TEST_F(VaeFiles, RefusesWhatIsNotTheWan22VaeNamingTheTensor) {
     std::erase_if(t, [&](const auto& p) { return p.first == name; });
     return t;
   };
-  auto base = testing::vae_checkpoint(8, 6, 4);
+  auto base = testing::wan_vae_checkpoint(8, 6, 4);
   EXPECT_TRUE(refused(without(base, "encoder.middle.1.proj.bias"), {"'encoder.middle.1.proj.bias'", "missing"}));
   auto misshapen = base;
   for (auto& [n, t] : misshapen)
@@ -119,7 +119,7 @@ class VaeEncoderPlan : public ::testing::TestWithParam<kernels::Isa> {};
 TEST_P(VaeEncoderPlan, MatchesTheReferenceExecutor) {
   WAM_SKIP_UNSUPPORTED_ISA(GetParam());
   const testing::TempDir dir;
-  write_safetensors(dir / "vae.safetensors", testing::vae_checkpoint(8, 6, 5), {});
+  write_safetensors(dir / "vae.safetensors", testing::wan_vae_checkpoint(8, 6, 5), {});
   const WanVaeEncoder vae = load_wan_vae_encoder(dir / "vae.safetensors");
   for (const auto& [h, w] : {std::pair<int64_t, int64_t>{64, 48}, {32, 64}}) {
     const Graph g = build_wan_vae_encoder({vae.dim, vae.z, h, w, {0.1f, -0.2f, 0.3f, 0, 0.5f, -0.6f}, {0.5f, 1, 2, 0.25f, 1.5f, 0.75f}});
@@ -162,7 +162,7 @@ class ImageCalls : public ::testing::Test {
   static void SetUpTestSuite() {
     dir_ = new testing::TempDir();
     synthesize_export(*dir_ / "export", SynthOptions{});  // tiny, RoboTwin: 3 cameras, a 64 x 96 canvas
-    write_safetensors(*dir_ / "vae.safetensors", testing::vae_checkpoint(8, 8, 11), {});
+    write_safetensors(*dir_ / "vae.safetensors", testing::wan_vae_checkpoint(8, 8, 11), {});
     ConvertOptions with_vae;
     with_vae.vae = *dir_ / "vae.safetensors";
     convert_export(*dir_ / "export", *dir_ / "images.wamb", with_vae);

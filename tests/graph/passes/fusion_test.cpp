@@ -9,7 +9,7 @@
 #include "importer/wan_vae.h"
 #include "tests/graph/passes/pass_test_util.h"
 #include "tests/kernels/kernel_test_util.h"
-#include "tests/runtime/vae_checkpoint.h"
+#include "tests/wan_vae_checkpoint.h"
 #include "tests/test_util.h"
 
 namespace wam {
@@ -80,7 +80,7 @@ TEST(Fusion, LeavesNearMissesAlone) {
 // conv of stages 0-2 with its shortcut) fuse; the graph computes the same, bit for bit on the reference.
 TEST(Fusion, FusesTheVaeEncodersNormsAndSkipConnections) {
   const testing::TempDir dir;
-  write_safetensors(dir / "vae.safetensors", testing::vae_checkpoint(8, 4, 21), {});
+  write_safetensors(dir / "vae.safetensors", testing::wan_vae_checkpoint(8, 4, 21), {});
   const WanVaeEncoder vae = load_wan_vae_encoder(dir / "vae.safetensors");
   Graph g = build_wan_vae_encoder({vae.dim, vae.z, 32, 48, {0, 0.5f, -0.5f, 1}, {1, 2, 0.5f, 1}});
   const TensorMap in = {{"pixels", Tensor::from_f32({3, 1, 32, 48}, testing::random_floats(3 * 32 * 48, 3))}};

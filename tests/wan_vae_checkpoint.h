@@ -1,4 +1,6 @@
-// A Wan2.2 VAE checkpoint for tests: upstream's tensor names and 3D shapes (importer/wan_vae.h), random values.
+// A Wan2.2 VAE checkpoint for tests: upstream's encoder names and 3D shapes at any width, random values, plus a
+// few tensors an importer must ignore (conv2, a decoder tensor). Written with write_safetensors it is a file
+// `wam convert --vae` takes (tests/runtime/vae_encoder_test.cpp, tests/tools/cli_test.cpp).
 #pragma once
 
 #include <cmath>
@@ -13,7 +15,7 @@
 namespace wam::testing {
 
 // A checkpoint in upstream's names and 3D shapes, base width d, z latent channels, random values.
-inline std::vector<std::pair<std::string, Tensor>> vae_checkpoint(int64_t d, int64_t z, uint32_t seed, const std::string& prefix = "") {
+inline std::vector<std::pair<std::string, Tensor>> wan_vae_checkpoint(int64_t d, int64_t z, uint32_t seed, const std::string& prefix = "") {
   std::vector<std::pair<std::string, Tensor>> t;
   std::mt19937 rng(seed);
   auto add = [&](const std::string& name, Shape shape, double scale, double offset = 0) {
