@@ -20,6 +20,7 @@
 #include "runtime/image_file.h"
 #include "tests/safetensors_util.h"
 #include "tests/test_util.h"
+#include "tests/tools/cli_fixture.h"
 #include "tests/tools/run_wam.h"
 #include "tests/wan_vae_checkpoint.h"
 
@@ -32,47 +33,7 @@ using nlohmann::json;
 using Result = testing::WamResult;
 using testing::read_text_file;
 
-class Cli : public ::testing::Test {
- protected:
-  // Runs `wam ARGS...` (each argument quoted) with stdout and stderr captured.
-  Result wam(const std::vector<std::string>& args) { return testing::run_wam(args, tmp.path()); }
-
-  // Exit 1, nothing on stdout, exactly one line on stderr starting "wam: error: " and containing `parts`.
-  ::testing::AssertionResult fails_with(const std::vector<std::string>& args, const std::vector<std::string>& parts) {
-    const Result r = wam(args);
-    if (r.code != 1) return ::testing::AssertionFailure() << "expected exit 1\n" << r;
-    if (!r.out.empty()) return ::testing::AssertionFailure() << "expected no stdout\n" << r;
-    if (r.err.rfind("wam: error: ", 0) != 0) return ::testing::AssertionFailure() << "stderr does not start with 'wam: error: '\n" << r;
-    if (r.err.find('\n') != r.err.size() - 1) return ::testing::AssertionFailure() << "stderr is not exactly one line\n" << r;
-    for (const std::string& p : parts)
-      if (r.err.find(p) == std::string::npos) return ::testing::AssertionFailure() << "stderr lacks '" << p << "'\n" << r;
-    return ::testing::AssertionSuccess();
-  }
-
-  // A synthesized tiny export, made once per test.
-  const fs::path& model() {
-    if (model_.empty()) {
-      model_ = tmp / "model";
-      const Result r = wam({"synth", "--preset", "tiny", "-o", model_.string()});
-      EXPECT_EQ(r.code, 0) << r;
-      EXPECT_NE(r.out.find("wrote fastwam preset tiny to " + model_.string()), std::string::npos) << r;
-    }
-    return model_;
-  }
-
-  // The tiny export converted to a bundle, once per test.
-  const fs::path& bundle() {
-    if (bundle_.empty()) {
-      bundle_ = tmp / "model.wamb";
-      const Result r = wam({"convert", model().string(), "-o", bundle_.string()});
-      EXPECT_EQ(r.code, 0) << r;
-    }
-    return bundle_;
-  }
-
-  testing::TempDir tmp;
-  fs::path model_, bundle_;
-};
+class Cli : public testing::CliFixture {};
 
 TEST_F(Cli, SynthThenInspectJson) {
   const Result r = wam({"inspect", model().string(), "--json"});

@@ -15,6 +15,7 @@
 #include "importer/safetensors.h"
 #include "runtime/text_cache.h"
 #include "tests/test_util.h"
+#include "tests/tools/cli_fixture.h"
 #include "tests/tools/run_wam.h"
 
 namespace wam {
@@ -26,37 +27,8 @@ using Result = testing::WamResult;
 
 constexpr int64_t kTextLen = 8, kTextDim = 32;  // the tiny preset's context
 
-class Instruction : public ::testing::Test {
+class Instruction : public testing::CliFixture {
  protected:
-  Result wam(const std::vector<std::string>& args) { return testing::run_wam(args, tmp.path()); }
-
-  ::testing::AssertionResult fails_with(const std::vector<std::string>& args, const std::vector<std::string>& parts) {
-    const Result r = wam(args);
-    if (r.code != 1) return ::testing::AssertionFailure() << "expected exit 1\n" << r;
-    if (r.err.rfind("wam: error: ", 0) != 0 || r.err.find('\n') != r.err.size() - 1)
-      return ::testing::AssertionFailure() << "expected one line 'wam: error: ...'\n" << r;
-    for (const std::string& p : parts)
-      if (r.err.find(p) == std::string::npos) return ::testing::AssertionFailure() << "stderr lacks '" << p << "'\n" << r;
-    return ::testing::AssertionSuccess();
-  }
-
-  const fs::path& model() {
-    if (model_.empty()) {
-      model_ = tmp / "model";
-      const Result r = wam({"synth", "--preset", "tiny", "-o", model_.string()});
-      EXPECT_EQ(r.code, 0) << r;
-    }
-    return model_;
-  }
-  const fs::path& bundle() {
-    if (bundle_.empty()) {
-      bundle_ = tmp / "model.wamb";
-      const Result r = wam({"convert", model().string(), "-o", bundle_.string()});
-      EXPECT_EQ(r.code, 0) << r;
-    }
-    return bundle_;
-  }
-
   static std::string prompt_of(const std::string& instruction) { return format_prompt(kFastWamPromptTemplate, instruction); }
 
   // The embeddings of an entry: `real` token rows of values exact in bf16 (keyed by `salt`), then zeroed pads.
@@ -139,8 +111,6 @@ class Instruction : public ::testing::Test {
     EXPECT_NE(SafetensorsFile::open(via_other).tensor("action").to_f32(), out.tensor("action").to_f32());
   }
 
-  testing::TempDir tmp;
-  fs::path model_, bundle_;
 };
 
 TEST_F(Instruction, EqualsTheSameTextAsInputsOnTheEngine) { check_equals_inputs(bundle()); }
