@@ -399,6 +399,7 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     torch.set_grad_enabled(False)
     start = time.perf_counter()
+    load_start = os.getloadavg()
 
     sd32 = uv.make_state_dict(DIM, Z, args.seed)
     rows = [EngineRow(s, args.wam, args.threads) if s.startswith("engine") else Row(s, sd32) for s in specs]
@@ -466,6 +467,7 @@ def main(argv=None):
             shutil.rmtree(temporary, ignore_errors=True)
 
     elapsed = time.perf_counter() - start
+    load_end = os.getloadavg()
     results = []
     print(f"\nWan2.2 VAE encoder (upstream's, restated; dim {DIM}, z {Z}, one frame), PyTorch {torch.__version__}"
           f"{' and the engine' if engine_rows else ''}, {args.threads} threads, {args.calls} timed calls per row "
@@ -497,7 +499,8 @@ def main(argv=None):
             print(f"{row.name:<12} {c + f' {h}x{w}':<17} {med:>10.0f} {p90:>10.0f} {r['gflops']:>8.1f} "
                   f"{r['executed_gflops']:>13.1f} {canvas_col:>10}")
     print(f"(GFLOP/s: pixels.md's useful 200.0 / 163.2 GFLOP per call over the median; exec: what the 3D modules "
-          f"execute; engine rows: encoder_ms of `wam encode`, canvas ms beside it; total run {elapsed:.0f} s)")
+          f"execute; engine rows: encoder_ms of `wam encode`, canvas ms beside it; total run {elapsed:.0f} s; load "
+          f"average {load_start[0]:.1f} at the start, {load_end[0]:.1f} at the end)")
     ratios = []
     for eng, peer in (("engine:f32", "fp32:3d"), ("engine:f32", "fp32:2d"), ("engine:bf16", "bf16:3d"),
                       ("engine:bf16", "bf16:2d"), ("engine:bf16", "fp32:2d")):
@@ -528,7 +531,7 @@ def main(argv=None):
         with open(args.json, "w") as f:
             json.dump({"impl": "vae-encoder", "torch": torch.__version__, "threads": args.threads,
                        "calls": args.calls, "warmup": args.warmup, "host": platform.node(), "cpu": cpu_model(),
-                       "cpu_mhz": mhz, "skip": sorted(f"{r}@{c}" for r, c in skip), "elapsed_s": elapsed,
+                       "cpu_mhz": mhz, "loadavg_start": load_start, "loadavg_end": load_end, "skip": sorted(f"{r}@{c}" for r, c in skip), "elapsed_s": elapsed,
                        "rows": results, "ratios": ratios}, f, indent=2)
     return 0
 
