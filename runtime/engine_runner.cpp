@@ -137,10 +137,8 @@ void EngineSession::run(const Inputs& inputs, Outputs& outputs, const RunOptions
       Inputs with_latent = inputs;
       with_latent.images = {};
       with_latent.obs_latent = obs_latent_;
-      const double canvas_ms = outputs.canvas_ms, encoder_ms = outputs.encoder_ms;
-      runner_->run(with_latent, outputs, options);
-      outputs.canvas_ms = canvas_ms, outputs.encoder_ms = encoder_ms;
-      outputs.call_ms += canvas_ms + encoder_ms;
+      runner_->run(with_latent, outputs, options);  // sets call_ms, leaves canvas_ms and encoder_ms
+      outputs.call_ms += outputs.canvas_ms + outputs.encoder_ms;
     }
   } catch (...) {
     profiler_ = nullptr;
