@@ -183,7 +183,7 @@ TEST_F(Rejections, Linear) {
   EXPECT_TRUE(rejects(Op::Linear, {x, g.find("w3"), in("b13", {1, 3})}, {}, "bias [1, 3]"));
 }
 
-TEST_F(Rejections, ConvPoolTranspose) {
+TEST_F(Rejections, SpatialOpsWithBadShapesOrAttributes) {
   const ValueId x = in("x", {6, 4, 3});
   const Attrs conv = Attrs().set("stride", 1.0).set("pad", Shape{1, 1, 1, 1});
   EXPECT_TRUE(rejects(Op::Conv2d, {x, in("w2", {5, 3, 3, 2})}, conv, "[Co, kh, kw, Ci]"));
