@@ -1,6 +1,7 @@
 // GEMM benchmarks: the engine's kernels ("ours") against the installed peers at the DiT's projection shapes.
 //
-//   gemm/m:M/k:K/n:N/dtype:D/threads:T/impl:I       weights warm (one packed copy, reused every call)
+//   gemm/m:M/k:K/n:N/dtype:D/threads:T/impl:I       weights warm (one packed copy, reused every call); M = 120
+//                                                   at the real-size prologue's shapes, bf16
 //   gemm_cold/m:32/k:K/n:N/dtype:D/threads:T/impl:I  ~512 MiB of weight copies cycled: each call reads DRAM
 //   probe/clock, probe/fma_f32, probe/dpbf16        the single-core clock and FMA / vdpbf16ps rates
 //
@@ -168,6 +169,12 @@ void register_all() {
         for (auto [k, n] : shapes)
           for (const std::string& impl : dtype == Dtype::f32 ? f32_impls : bf16_impls)
             register_case({"gemm", m, k, n, dtype, threads, impl});
+
+  // The real-size prologue (wam synth --preset full): the video expert, 3072 wide with a 14336-wide FFN, over the
+  // first frame's 120 tokens (q/k/v merged, one 3072 x 3072 projection, the FFN's up and down), bf16 only.
+  for (int threads : {1, 2})
+    for (auto [k, n] : std::vector<std::pair<int64_t, int64_t>>{{3072, 9216}, {3072, 3072}, {3072, 14336}, {14336, 3072}})
+      for (const std::string& impl : bf16_impls) register_case({"gemm", 120, k, n, Dtype::bf16, threads, impl});
 
   // Cold weights: M = 32 at every shape, ~512 MiB of copies cycled so that every call streams its weight from DRAM.
   for (Dtype dtype : {Dtype::f32, Dtype::bf16})

@@ -70,7 +70,7 @@ struct GemmArgs {
   void* scratch = nullptr;
   size_t scratch_bytes = 0;
 };
-// Enough for every ISA's GEMM: min(m, 128) rows of max(k + 32, n rounded up to 32) floats.
+// Enough for every ISA's GEMM: min(m, 128) rows of max(k + 32, k / 2 + 16 + n rounded up to 32) floats.
 size_t gemm_scratch_bytes(int64_t m, int64_t k, int64_t n);
 
 struct AttentionArgs {

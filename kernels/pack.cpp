@@ -38,8 +38,10 @@ void pack_bf16(const float* w, int64_t n, int64_t k, uint16_t* out) {
 
 size_t gemm_scratch_bytes(int64_t m, int64_t k, int64_t n) {
   // The row blocks of every GEMM kernel hold at most 128 rows; a buffered row of A is k rounded up by < 32
-  // floats, a row of parked accumulators 32 floats per pair of panels in the column range.
-  const int64_t row = std::max(k + 32, (n + 31) / 32 * 32);
+  // floats, a row of parked accumulators 32 floats per pair of panels in the column range. The AVX512_BF16
+  // kernel in k chunks holds both: a row of A as bf16 pairs (k / 2 rounded up by < 16) and the parked row.
+  const int64_t parked = (n + 31) / 32 * 32;
+  const int64_t row = std::max(k + 32, (k + 1) / 2 + 16 + parked);
   return size_t(std::min<int64_t>(m, 128)) * size_t(row) * sizeof(float);
 }
 

@@ -7,9 +7,9 @@
 // rows straight from it.
 //
 // Block: up to 32 rows (two row tiles) x 32 columns (two panels) = 4 accumulator tiles (tiles.h's roles). Per
-// 16 k pairs: 2 A loads, 2 weight loads, 4 TDPBF16PS of 16 x 16 x 32 products each. Rows are split evenly into
-// tiles of at most 16 (M = 33 runs 11 + 11 + 11, not 16 + 16 + 1); the configuration is reloaded only when a
-// block's row counts change.
+// 16 k pairs: 2 A loads, 2 weight loads, 4 TDPBF16PS of 16 x 16 x 32 products each. Row blocks hold whole tiles
+// (a_block.h's RowBlocks); within one, rows are split evenly into tiles of at most 16 (M = 33 runs 11 + 11 + 11,
+// not 16 + 16 + 1); the configuration is reloaded only when a block's row counts change.
 //
 // Loop nest: row blocks of at most kMc rows (all of M for the DiT's action tokens: each weight panel is read
 // from memory exactly once per call) -> panel pairs of [n_begin, n_end) -> blocks of two row tiles -> all of k.
@@ -111,14 +111,14 @@ void gemm(const GemmArgs& g) {
   const int64_t wps = pairs * 2 * kPanel;                            // uint16 per panel
   const int64_t stride = (pairs + kTilePairs - 1) / kTilePairs * kTilePairs;  // pairs per buffered row of A
   const int64_t steps = pairs / kTilePairs, tail = pairs % kTilePairs;
-  const int64_t blocks = (g.m + kMc - 1) / kMc;
-  uint32_t* abuf = scratch_buffer<uint32_t>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
+  const RowBlocks blocks(g.m, kMc, kTileRows);
+  uint32_t* abuf = scratch_buffer<uint32_t>(g, static_cast<size_t>(blocks.rows * stride));
   alignas(64) float cbuf[2 * kTileRows * kCStride];
   alignas(64) uint16_t tail_buf[2][kTilePairs * 2 * kPanel];
   const BlockFn<Tiles> blocks_fn[2][2] = {{&block<Tiles, 1, 1>, &block<Tiles, 1, 2>}, {&block<Tiles, 2, 1>, &block<Tiles, 2, 2>}};
   std::optional<TileConfig> current;  // what ldtilecfg last loaded in this call
-  for (int64_t bi = 0; bi < blocks; ++bi) {
-    const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
+  for (int64_t m0 = 0; m0 < g.m; m0 += blocks.rows) {
+    const int64_t mb = blocks.size(m0);
     const int64_t tiles = (mb + kTileRows - 1) / kTileRows;
     round_rows(g.a + m0 * g.lda, g.lda, mb, g.k, stride, abuf);
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += 2 * kPanel) {

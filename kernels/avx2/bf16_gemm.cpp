@@ -141,11 +141,11 @@ void bf16_gemm_6x16(const GemmArgs& g) {
   const int64_t chunks = std::max<int64_t>(1, (pairs + kKp - 1) / kKp);
   alignas(32) float park[kMc * 16];
   alignas(32) float wide[2 * kKp * kPanel];
-  // Rows split evenly, as in f32_gemm_6x16__avx2 (M = 32 runs 6 + 6 + 5 + 5 + 5 + 5).
-  const int64_t blocks = (g.m + kMc - 1) / kMc;
-  float* abuf = scratch_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
-  for (int64_t bi = 0; bi < blocks; ++bi) {
-    const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
+  // Blocks of whole tiles (a_block.h), rows split evenly within one, as in f32_gemm_6x16__avx2.
+  const RowBlocks blocks(g.m, kMc, kMr);
+  float* abuf = scratch_buffer<float>(g, static_cast<size_t>(blocks.rows * stride));
+  for (int64_t m0 = 0; m0 < g.m; m0 += blocks.rows) {
+    const int64_t mb = blocks.size(m0);
     const int64_t tiles = (mb + kMr - 1) / kMr;
     round_rows(g.a + m0 * g.lda, g.lda, mb, g.k, stride, abuf);
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += kPanel) {

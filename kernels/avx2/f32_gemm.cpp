@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <utility>
 
+#include "kernels/a_block.h"
 #include "kernels/avx2/epilogue.h"
 #include "kernels/avx2/f32_gemm.h"
 
@@ -82,11 +83,11 @@ void f32_gemm_6x16(const GemmArgs& g) {
   const int64_t wps = g.k * kPanel;
   const int64_t chunks = std::max<int64_t>(1, (g.k + kKc - 1) / kKc);
   alignas(32) float park[kMc * 16];
-  // Rows are split evenly (blocks of at most kMc, tiles of at most kMr): M = 32 runs 6 + 6 + 5 + 5 + 5 + 5
-  // rather than 5 x 6 + 2, whose 2-row tile would have too few accumulator chains to hide the FMA latency.
-  const int64_t blocks = (g.m + kMc - 1) / kMc;
-  for (int64_t bi = 0; bi < blocks; ++bi) {
-    const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
+  // Blocks of at most kMc rows in whole tiles (a_block.h); within a block rows are split evenly over tiles of at
+  // most kMr: M = 32 runs 6 + 6 + 5 + 5 + 5 + 5 rather than 5 x 6 + 2, whose 2-row tile would have too few accumulator chains to hide the FMA latency.
+  const RowBlocks blocks(g.m, kMc, kMr);
+  for (int64_t m0 = 0; m0 < g.m; m0 += blocks.rows) {
+    const int64_t mb = blocks.size(m0);
     const int64_t tiles = (mb + kMr - 1) / kMr;
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += kPanel) {
       const float* wp = w + (n0 / kPanel) * wps;

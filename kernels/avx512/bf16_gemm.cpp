@@ -106,11 +106,11 @@ void bf16_gemm_8x32(const GemmArgs& g) {
   const int64_t wps = pairs * 2 * kPanel;              // uint16 per panel
   const int64_t stride = (2 * pairs + 15) / 16 * 16;   // floats per buffered row of A
   const int64_t mc = rows_per_block(stride * int64_t(sizeof(float)));  // 64 rows past k = 1024
-  // Rows split evenly, as in f32_gemm_8x32__avx512 (M = 20 runs 7 + 7 + 6, not 8 + 8 + 4).
-  const int64_t blocks = (g.m + mc - 1) / mc;
-  float* abuf = scratch_buffer<float>(g, static_cast<size_t>((g.m + blocks - 1) / blocks * stride));
-  for (int64_t bi = 0; bi < blocks; ++bi) {
-    const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
+  // Blocks of whole tiles (a_block.h), rows split evenly within one, as in f32_gemm_8x32__avx512.
+  const RowBlocks blocks(g.m, mc, kMr);
+  float* abuf = scratch_buffer<float>(g, static_cast<size_t>(blocks.rows * stride));
+  for (int64_t m0 = 0; m0 < g.m; m0 += blocks.rows) {
+    const int64_t mb = blocks.size(m0);
     const int64_t tiles = (mb + kMr - 1) / kMr;
     round_rows(g.a + m0 * g.lda, g.lda, mb, g.k, stride, abuf);
     for (int64_t n0 = g.n_begin; n0 < g.n_end; n0 += 32) {

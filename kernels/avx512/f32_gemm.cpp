@@ -90,11 +90,11 @@ void f32_gemm_8x32(const GemmArgs& g) {
   const int64_t mc = rows_per_block(kc * int64_t(sizeof(float)));
   const int64_t pairs = (g.n_end - g.n_begin + 31) / 32;
   float* park = chunks > 1 ? scratch_buffer<float>(g, size_t(std::min(mc, g.m) * 32 * pairs)) : nullptr;
-  // Rows are split evenly (blocks of at most mc, tiles of at most kMr): M = 20 runs 7 + 7 + 6 rather than
-  // 8 + 8 + 4, whose short tile would have too few accumulator chains to hide the FMA latency.
-  const int64_t blocks = (g.m + mc - 1) / mc;
-  for (int64_t bi = 0; bi < blocks; ++bi) {
-    const int64_t m0 = bi * g.m / blocks, mb = (bi + 1) * g.m / blocks - m0;
+  // Blocks of at most mc rows in whole tiles (a_block.h); within a block rows are split evenly over tiles of at
+  // most kMr: M = 20 runs 7 + 7 + 6 rather than 8 + 8 + 4, whose short tile would have too few accumulator chains to hide the FMA latency.
+  const RowBlocks blocks(g.m, mc, kMr);
+  for (int64_t m0 = 0; m0 < g.m; m0 += blocks.rows) {
+    const int64_t mb = blocks.size(m0);
     const int64_t tiles = (mb + kMr - 1) / kMr;
     for (int64_t ci = 0; ci < chunks; ++ci) {
       const int64_t k0 = ci * kc, kn = std::min(kc, g.k - k0);

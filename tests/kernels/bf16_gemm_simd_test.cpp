@@ -1,12 +1,13 @@
 // What the blocked SIMD BF16 GEMMs (kernels/avx2/bf16_gemm.cpp, kernels/avx512/bf16_gemm.cpp,
 // kernels/avx512bf16/bf16_gemm.cpp, kernels/amx/bf16_gemm.cpp, the last also on emulated tiles) add over
-// gemm_test.cpp's shapes: k chunks of 128 and 256 pairs (k up to 300 there stays inside one), row blocks past
-// 64/120/128 rows, the rounding of A into the per-thread buffer
+// gemm_test.cpp's shapes: k chunks of 128 and 256 pairs (k up to 300 there stays inside one) and of up to 1024
+// pairs past k = 4096, row blocks past 64/120/128 rows, the rounding of A into the per-thread buffer
 // (odd k, k = 0) and bitwise-equal results for any split of the columns. Checked on every ISA against a
 // double-precision loop on bf16-rounded A and W with the fp32 tolerance: the kernels' products are exact, only
 // the fp32 accumulation differs.
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <vector>
 
@@ -93,6 +94,36 @@ TEST_P(Bf16GemmSimd, ChunkAndRowBlockBoundaries) {
           t.bf16_gemm(p.args(e, c.data()));
           EXPECT_TRUE(all_close(c, p.expected(e, kFill), kAtol, kRtol))
               << t.bf16_gemm_name << " m=" << m << " k=" << k << " n=" << n << " epilogue=" << int(e);
+        }
+      }
+}
+
+// Long k: past k = 4096 the AVX512_BF16 kernel cuts k into chunks of at most 1024 pairs, in blocks of up to 128
+// rows, and parks the accumulators after the buffered A in the caller's scratch (the video FFN's down
+// projection, k = 14336); just under it, whole-k blocks of 64 rows in whole tiles (120 = 64 + 56). m on both
+// sides of 64 rows and of the 128-row blocks, odd k with a short last chunk, every epilogue, with the scratch
+// sized by gemm_scratch_bytes and a guard past it that no kernel may touch.
+TEST_P(Bf16GemmSimd, LongKInChunksWithThePlannedScratch) {
+  WAM_SKIP_UNSUPPORTED_GEMM_CASE(GetParam());
+  const auto& t = gemm_case_table(GetParam());
+  constexpr float kFill = -777.0f;
+  constexpr uint8_t kGuard = 0xA5;
+  for (int64_t m : {8, 120, 129, 200})
+    for (int64_t k : {3073, 4097, 6145})
+      for (int64_t n : {33, 80}) {
+        const Problem p(m, n, k, 3, 5, static_cast<uint32_t>(m * 1000 + k * 10 + n));
+        const size_t bytes = kernels::gemm_scratch_bytes(m, k, n);
+        std::vector<uint8_t> scratch(bytes + 4096, kGuard);
+        for (Epilogue e : kEpilogues) {
+          std::vector<float> c(static_cast<size_t>(m * p.ldc), kFill);
+          GemmArgs g = p.args(e, c.data());
+          g.scratch = scratch.data(), g.scratch_bytes = bytes;
+          t.bf16_gemm(g);
+          EXPECT_TRUE(all_close(c, p.expected(e, kFill), kAtol, kRtol))
+              << t.bf16_gemm_name << " m=" << m << " k=" << k << " n=" << n << " epilogue=" << int(e);
+          EXPECT_TRUE(std::all_of(scratch.begin() + static_cast<std::ptrdiff_t>(bytes), scratch.end(),
+                                  [](uint8_t b) { return b == kGuard; }))
+              << t.bf16_gemm_name << " wrote past gemm_scratch_bytes at m=" << m << " k=" << k << " n=" << n;
         }
       }
 }
