@@ -349,6 +349,20 @@ def cpu_mhz():
         return []
 
 
+def probe_rates(gemm_bench):
+    """bench/gemm_bench's probe/clock, probe/fma_f32 and probe/dpbf16 (GHz, GFLOP/s per core; dpbf16 is absent or
+    0 on a host without AVX512_BF16), or None when there is no such binary."""
+    if not gemm_bench or not os.path.exists(gemm_bench):
+        return None
+    out = subprocess.run([gemm_bench, "--benchmark_filter=^probe/", "--benchmark_format=json"], check=True,
+                         capture_output=True, text=True).stdout
+    rates = {}
+    for b in json.loads(out)["benchmarks"]:
+        name = b["name"].split("/")[1]
+        rates[name] = b.get("ghz") if name == "clock" else b.get("gflops")
+    return rates if rates.get("fma_f32") else None
+
+
 def cpu_model():
     try:
         with open("/proc/cpuinfo") as f:
@@ -373,6 +387,8 @@ def main(argv=None):
     ap.add_argument("--f32-gate", type=float, default=1.0,
                     help="engine:f32 stops the run beyond this multiple of 1e-5 + 1e-4|b| (default 1: the bar)")
     ap.add_argument("--profile", action="store_true", help="profile one call per engine row and canvas")
+    ap.add_argument("--probe", help="bench/gemm_bench, whose probes measure the cores' FMA and bf16 dot-product "
+                                    "rates (default: the one beside --wam's build)")
     ap.add_argument("--json", help="also write the results here")
     args = ap.parse_args(argv)
     if args.calls < 1 or args.warmup < 1:
@@ -520,18 +536,28 @@ def main(argv=None):
                 print(f"  {op:<12} {o['ms']:8.1f} ms {100 * o['share']:5.1f}%  x{o['count']:<3} {o['gflops']:7.1f} "
                       f"GFLOP/s")
     mhz = cpu_mhz()
-    if mhz:
-        peak = 32 * mhz[0] / 1e3 * args.threads
-        print(f"\n/proc/cpuinfo: {mhz[0]:.0f} MHz; fp32 FMA peak at that clock, AVX2 (2 x 256-bit FMA = 32 FLOP per "
-              f"cycle per core) x {args.threads} cores: {peak:.1f} GFLOP/s")
+    probe = probe_rates(args.probe or (os.path.join(os.path.dirname(args.wam), "..", "bench", "gemm_bench")
+                                       if args.wam else None))
+    if probe:
+        # The cores' measured rates (bench/gemm_bench's probes: one core, thread CPU time, best of a few tries)
+        # times the threads: what the f32 rows are against (FMA) and the bf16 rows (vdpbf16ps, where the host
+        # has it; else the FMA rate, which the bf16-weight kernels then run at).
+        fma = probe["fma_f32"] * args.threads
+        dot = (probe.get("dpbf16") or probe["fma_f32"]) * args.threads
+        print(f"\nmeasured (gemm_bench probes): clock {probe['clock']:.2f} GHz, fp32 FMA {fma:.1f} GFLOP/s and bf16 "
+              f"dot product {dot:.1f} GFLOP/s on {args.threads} cores (/proc/cpuinfo says {mhz[0] if mhz else 0:.0f} MHz)")
         for r in results:
             if r["form"] == "engine":
-                print(f"  {r['row']:<12} {r['canvas']:<9} {r['gflops']:6.1f} GFLOP/s = {r['gflops'] / peak:.2f} of it")
+                rate, name = (dot, "bf16 dot-product") if r["row"].endswith("bf16") else (fma, "fp32 FMA")
+                print(f"  {r['row']:<12} {r['canvas']:<9} {r['gflops']:6.1f} GFLOP/s = {r['gflops'] / rate:.2f} of the "
+                      f"{name} rate")
+    else:
+        print("\nno gemm_bench (--probe) to measure the cores' rates: no fraction of peak printed")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"impl": "vae-encoder", "torch": torch.__version__, "threads": args.threads,
                        "calls": args.calls, "warmup": args.warmup, "host": platform.node(), "cpu": cpu_model(),
-                       "cpu_mhz": mhz, "loadavg_start": load_start, "loadavg_end": load_end, "skip": sorted(f"{r}@{c}" for r, c in skip), "elapsed_s": elapsed,
+                       "cpu_mhz": mhz, "probe": probe, "loadavg_start": load_start, "loadavg_end": load_end, "skip": sorted(f"{r}@{c}" for r, c in skip), "elapsed_s": elapsed,
                        "rows": results, "ratios": ratios}, f, indent=2)
     return 0
 
