@@ -15,10 +15,10 @@
 #include "base/error.h"
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
-#include "runtime/image_file.h"
 #include "runtime/policy.h"
 #include "tools/bench_plot.h"
 #include "tools/budget_list.h"
+#include "tools/camera_files.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -88,7 +88,7 @@ Command add_bench_command(CLI::App& app) {
       std::cerr << "bench: " << off << " of " << model->bundle().packed_weights().size() << " packed weights in " << a->model
                 << " are not 64-byte aligned (written by an older wam): its GEMMs run slower; convert it again\n";
     // --images: read once; every call (warm-up and timed) builds the canvas and runs the encoder on them.
-    std::vector<RgbImage> frames;
+    CameraFiles files;
     std::vector<CameraImage> cameras;
     if (!a->images.empty()) {
       model->encoder();  // names --vae when the bundle has none
@@ -99,8 +99,8 @@ Command add_bench_command(CLI::App& app) {
         fail("--images: ", a->images.size(), " image", a->images.size() == 1 ? "" : "s", ", expected ", expected, " (one per camera: ",
              names, ")");
       }
-      for (const std::string& path : a->images) frames.push_back(read_rgb_image(path));
-      for (const RgbImage& f : frames) cameras.push_back({f.pixels.data(), f.height, f.width, 3 * f.width});
+      files = read_camera_files(a->images);
+      cameras = files.cameras();
     }
     const bool images = !cameras.empty();
     std::vector<Policy> rows;

@@ -11,6 +11,7 @@
 #include "runtime/bundle.h"
 #include "runtime/canvas.h"
 #include "runtime/image_file.h"
+#include "tools/camera_files.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -56,11 +57,9 @@ Command add_canvas_command(CLI::App& app) {
       fail(a->model, ": has no observation.canvas in its config (scripts/import-fastwam --task and wam synth write one; "
            "docs/export-format.md)");
     const CanvasConfig& canvas = *config.canvas;
-    std::vector<RgbImage> frames;
-    for (const std::string& path : a->images) frames.push_back(read_rgb_image(path));
-    std::vector<RgbView> views;
-    for (const RgbImage& f : frames) views.push_back(f.view());
-    const RgbImage out = with_context("--images", [&] { return build_canvas(canvas, views); });
+    const CameraFiles files = read_camera_files(a->images);
+    const std::vector<RgbImage>& frames = files.frames;
+    const RgbImage out = with_context("--images", [&] { return build_canvas(canvas, files.views()); });
 
     if (png) {
       write_rgb_png(a->output, out.view());

@@ -6,7 +6,7 @@
 #include "base/error.h"
 #include "importer/safetensors.h"
 #include "runtime/engine_runner.h"
-#include "runtime/image_file.h"
+#include "tools/camera_files.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -40,10 +40,8 @@ Command add_encode_command(CLI::App& app) {
     }
     const auto engine = EngineModel::load(a->model, EngineOptions{isa, a->threads, true, false});
     const Plan& encoder = engine->encoder();  // fails naming --vae for a bundle without one
-    std::vector<RgbImage> frames;
-    for (const std::string& path : a->images) frames.push_back(read_rgb_image(path));
-    std::vector<RgbView> views;
-    for (const RgbImage& f : frames) views.push_back(f.view());
+    const CameraFiles files = read_camera_files(a->images);
+    const std::vector<RgbView> views = files.views();
     const ModelConfig& c = engine->config();
     Tensor canvas = Tensor::zeros(DType::U8, {c.canvas->height, c.canvas->width, 3});
     Tensor latent = Tensor::zeros(DType::F32, encoder.output("obs_latent").shape);

@@ -9,9 +9,9 @@
 #include "importer/safetensors.h"
 #include "engine/profiler.h"
 #include "runtime/engine_runner.h"
-#include "runtime/image_file.h"
 #include "runtime/reference_runner.h"
 #include "runtime/text_cache.h"
+#include "tools/camera_files.h"
 #include "tools/commands.h"
 
 namespace wam {
@@ -99,15 +99,15 @@ Command add_run_command(CLI::App& app) {
     }
     // Images: the call encodes them to obs_latent; the output file keeps that latent (and the canvas), so
     // `--inputs OUT` replays the call without them.
-    std::vector<RgbImage> frames;
+    CameraFiles files;
     std::vector<CameraImage> cameras;
     if (!a->images.empty()) {
       if (!bundle) fail("--images: encoding camera images needs a bundle converted with --vae; ", a->model, " is an export directory");
       engine->encoder();  // names --vae when the bundle has none
       if (given.count("obs_latent"))
         fail("--images: obs_latent is also given (in ", given_by.at("obs_latent"), "); give the images or the latent, not both");
-      for (const std::string& path : a->images) frames.push_back(read_rgb_image(path));
-      for (const RgbImage& f : frames) cameras.push_back({f.pixels.data(), f.height, f.width, 3 * f.width});
+      files = read_camera_files(a->images);
+      cameras = files.cameras();
     }
     // --instruction: the instruction's text from the cache, as if given in --inputs (and written to the output
     // with the generated inputs, so that `--inputs OUT` replays the call).
