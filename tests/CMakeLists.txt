@@ -75,6 +75,12 @@ add_test(NAME goldens_reproducible
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/check_goldens.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR}/tests/reference/goldens)
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 
+# The Motus references (issue 22): tests/reference/upstream_motus.py, restated from upstream's modules, against
+# tests/reference/motus_reference.py, written from docs/motus.md, on random tiny models.
+add_test(NAME motus_reference_self_check
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/upstream_motus.py --self-check)
+set_tests_properties(motus_reference_self_check PROPERTIES TIMEOUT 300)
+
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
 # (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and
 # `wam run --instruction` on them.
