@@ -1,5 +1,6 @@
 #include "engine/reference_executor.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -44,7 +45,15 @@ class Interpreter {
       with_context(cat(g_.name(), ": node '", node.name, "' (", op_name(node.op), ")"), [&] { eval(node); });
     }
     TensorMap out;
-    for (const auto& [name, id] : g_.outputs()) out[name] = Tensor::from_f32(buf_[id].shape, buf_[id].f);
+    for (const auto& [name, id] : g_.outputs()) {
+      if (g_.value(id).dtype != DType::U8) {
+        out[name] = Tensor::from_f32(buf_[id].shape, buf_[id].f);
+        continue;
+      }
+      Tensor t = Tensor::zeros(DType::U8, buf_[id].shape);  // a mask (a Concat of masks, folded)
+      std::copy(buf_[id].bytes.begin(), buf_[id].bytes.end(), t.mutable_data_as<uint8_t>());
+      out[name] = t;
+    }
     return out;
   }
 
@@ -219,6 +228,8 @@ class Interpreter {
       case Op::Rope: rope(in(n, 0), in(n, 1), in(n, 2), static_cast<int64_t>(a.scalar("heads")), out(n)); break;
       case Op::Concat: {
         Buffer& y = out(n);
+        const bool u8 = g_.value(n.output).dtype == DType::U8;  // masks
+        if (u8) y.f.clear(), y.bytes.assign(size_t(numel(y.shape)), 0);
         int64_t outer, dim, inner;
         const int64_t axis = static_cast<int64_t>(a.scalar("axis"));
         split(y.shape, axis, outer, dim, inner);
@@ -228,7 +239,11 @@ class Interpreter {
           int64_t xo, xd, xi;
           split(x.shape, axis, xo, xd, xi);
           for (int64_t o = 0; o < outer; ++o)
-            for (int64_t e = 0; e < xd * inner; ++e) y.f[(o * dim + offset) * inner + e] = x.f[o * xd * inner + e];
+            for (int64_t e = 0; e < xd * inner; ++e) {
+              const int64_t to = (o * dim + offset) * inner + e, from = o * xd * inner + e;
+              if (u8) y.bytes[size_t(to)] = x.bytes[size_t(from)];
+              else y.f[size_t(to)] = x.f[size_t(from)];
+            }
           offset += xd;
         }
         break;

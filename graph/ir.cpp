@@ -154,8 +154,11 @@ Value infer_node(Op op, const std::string& name, const std::vector<const Value*>
     case Op::Concat: {
       const int64_t axis = normalize_axis(static_cast<int64_t>(attrs.scalar("axis")), s0.size());
       out.shape = s0;
+      out.dtype = in[0]->dtype;  // F32 values, or U8 masks joined (the keys of streams in one attention)
+      require(out.dtype == DType::F32 || out.dtype == DType::U8, cat("Concat: ", dtype_name(out.dtype), " values"));
       for (size_t i = 1; i < in.size(); ++i) {
         const Shape& s = in[i]->shape;
+        require(in[i]->dtype == out.dtype, cat("Concat: input ", i, " is ", dtype_name(in[i]->dtype), ", input 0 ", dtype_name(out.dtype)));
         require(s.size() == s0.size(), "Concat: ranks differ");
         for (size_t d = 0; d < s.size(); ++d)
           if (static_cast<int64_t>(d) != axis) require(s[d] == s0[d], cat("Concat: ", shape_str(s), " vs ", shape_str(s0)));

@@ -10,11 +10,10 @@ std::string lora_down_name(const std::string& projection) { return projection + 
 std::string lora_up_name(const std::string& projection) { return projection + ".lora_B.weight"; }
 std::string lora_bias_name(const std::string& projection) { return projection + ".lora_B.bias"; }
 
-ValueId Builder::linear(const std::string& path, ValueId x, int64_t out) {
+ValueId Builder::linear(const std::string& path, ValueId x, int64_t out, bool bias) {
   const int64_t in = g_.value(x).shape.back();
   const ValueId w = g_.add_weight(path + ".weight", {out, in});
-  const ValueId bias = g_.add_weight(path + ".bias", {out});
-  ValueId y = op(Op::Linear, path + ":out", {x, w, bias});
+  ValueId y = bias ? op(Op::Linear, path + ":out", {x, w, g_.add_weight(path + ".bias", {out})}) : op(Op::Linear, path + ":out", {x, w});
   auto it = lora_.find(path);
   if (it == lora_.end()) return y;
   // The explicit low-rank side path; graph/passes/lora_fusion folds it into W later.
@@ -35,16 +34,19 @@ ValueId Builder::row(const std::string& name, ValueId x, int64_t index) {
   return op(Op::Reshape, name, {r}, Attrs().set("shape", Shape{s.back()}));
 }
 
-ValueId Builder::time_mlp(const std::string& path, ValueId sinusoid, int64_t width) {
-  ValueId h = linear(path + ".0", sinusoid, width);
-  h = op(Op::SiLU, path + ".1:out", {h});
-  return linear(path + ".2", h, width);
+ValueId Builder::silu_mlp(const std::string& path, ValueId x, int64_t width, int64_t layers) {
+  if (layers == 0) return linear(path, x, width);
+  for (int64_t i = 0; i < layers; ++i) {
+    if (i > 0) x = op(Op::SiLU, path + "." + std::to_string(2 * i - 1) + ":out", {x});
+    x = linear(path + "." + std::to_string(2 * i), x, width);
+  }
+  return x;
 }
 
-ValueId Builder::text_mlp(const std::string& path, ValueId context, int64_t width) {
-  ValueId h = linear(path + ".0", context, width);
+ValueId Builder::gelu_mlp(const std::string& path, ValueId x, int64_t hidden, int64_t out) {
+  ValueId h = linear(path + ".0", x, hidden);
   h = op(Op::GeluTanh, path + ".1:out", {h});
-  return linear(path + ".2", h, width);
+  return linear(path + ".2", h, out);
 }
 
 namespace {
@@ -103,6 +105,45 @@ std::pair<ValueId, ValueId> cross_kv(Builder& b, const std::string& path, const 
   return {k, v};
 }
 
+std::array<ValueId, 6> modulation_rows(Builder& b, const std::string& path, ValueId time_projection, int64_t width) {
+  const ValueId modulation = b.graph().add_weight(path + ".modulation", {1, 6, width});
+  const ValueId tp = b.op(Op::Reshape, path + ".time_projection:rows", {time_projection}, Attrs().set("shape", Shape{1, 6, width}));
+  const ValueId e = b.op(Op::Add, path + ".modulation:out", {modulation, tp});
+  std::array<ValueId, 6> rows;
+  for (int i = 0; i < 6; ++i) rows[size_t(i)] = b.row(path + ".modulation:" + std::to_string(i), e, i);
+  return rows;
+}
+
+ValueId modulate(Builder& b, const std::string& name, ValueId x, ValueId shift, ValueId scale, double eps) {
+  const ValueId n = b.op(Op::LayerNorm, name + ":norm", {x}, Attrs().set("eps", eps));
+  const ValueId s1 = b.affine(name + ":one_plus_scale", scale, 1.0, 1.0);
+  return b.op(Op::Add, name + ":out", {b.op(Op::Mul, name + ":scaled", {n, s1}), shift});
+}
+
+std::vector<ValueId> joint_attention(Builder& b, const std::string& name, const std::vector<AttentionStream>& streams,
+                                     ValueId mask, const Attrs& attn) {
+  if (streams.empty()) fail(name, ": joint attention over no stream");
+  std::vector<ValueId> q, k, v;
+  for (const AttentionStream& s : streams) q.push_back(s.q), k.push_back(s.k), v.push_back(s.v);
+  const Attrs axis0 = Attrs().set("axis", 0);
+  auto joined = [&](const char* what, const std::vector<ValueId>& parts) {
+    return parts.size() == 1 ? parts[0] : b.op(Op::Concat, name + ":joint_" + what, parts, axis0);
+  };
+  std::vector<ValueId> inputs = {joined("q", q), joined("k", k), joined("v", v)};
+  if (mask >= 0) inputs.push_back(mask);
+  const ValueId o = b.op(Op::Attention, name + ":attention", inputs, attn);
+  if (streams.size() == 1) return {o};
+  std::vector<ValueId> out;
+  int64_t start = 0;
+  for (size_t i = 0; i < streams.size(); ++i) {
+    const int64_t rows = b.graph().value(q[i]).shape[0];
+    out.push_back(b.op(Op::Slice, name + ":out." + std::to_string(i), {o},
+                       Attrs().set("axis", 0).set("start", double(start)).set("length", double(rows))));
+    start += rows;
+  }
+  return out;
+}
+
 WanBlockOutputs wan_block(Builder& b, const std::string& path, const ExpertConfig& cfg, ValueId x,
                           const WanBlockInputs& in) {
   Graph& g = b.graph();
@@ -111,22 +152,11 @@ WanBlockOutputs wan_block(Builder& b, const std::string& path, const ExpertConfi
   const Attrs attn = Attrs().set("heads", double(cfg.num_heads)).set("head_dim", double(cfg.head_dim));
 
   // e = modulation + time_projection(temb), rows shift1, scale1, gate1, shift2, scale2, gate2.
-  const ValueId modulation = g.add_weight(path + ".modulation", {1, 6, C});
-  const ValueId tp = b.op(Op::Reshape, path + ".time_projection:rows", {in.time_projection},
-                          Attrs().set("shape", Shape{1, 6, C}));
-  const ValueId e = b.op(Op::Add, path + ".modulation:out", {modulation, tp});
-  ValueId mod[6];
-  for (int i = 0; i < 6; ++i) mod[i] = b.row(path + ".modulation:" + std::to_string(i), e, i);
-
-  auto modulate = [&](const std::string& name, ValueId h, ValueId shift, ValueId scale) {
-    ValueId n = b.op(Op::LayerNorm, name + ":norm", {h}, eps);
-    ValueId s1 = b.affine(name + ":one_plus_scale", scale, 1.0, 1.0);
-    return b.op(Op::Add, name + ":out", {b.op(Op::Mul, name + ":scaled", {n, s1}), shift});
-  };
+  const std::array<ValueId, 6> mod = modulation_rows(b, path, in.time_projection, C);
 
   // Self-attention, joint with the prefix tokens' K/V.
   const std::string sa = path + ".self_attn";
-  const ValueId m1 = modulate(path + ".norm1", x, mod[0], mod[1]);
+  const ValueId m1 = modulate(b, path + ".norm1", x, mod[0], mod[1], cfg.eps);
   ValueId q = b.linear(sa + ".q", m1, cfg.attn_dim());
   ValueId k = b.linear(sa + ".k", m1, cfg.attn_dim());
   const ValueId v = b.linear(sa + ".v", m1, cfg.attn_dim());
@@ -156,10 +186,8 @@ WanBlockOutputs wan_block(Builder& b, const std::string& path, const ExpertConfi
 
   // Feed-forward.
   const std::string ffn = path + ".ffn";
-  const ValueId m2 = modulate(path + ".norm2", x, mod[3], mod[4]);
-  ValueId h = b.linear(ffn + ".0", m2, cfg.ffn_dim);
-  h = b.op(Op::GeluTanh, ffn + ".1:out", {h});
-  h = b.linear(ffn + ".2", h, C);
+  const ValueId m2 = modulate(b, path + ".norm2", x, mod[3], mod[4], cfg.eps);
+  const ValueId h = b.gelu_mlp(ffn, m2, cfg.ffn_dim, C);
   x = b.op(Op::Add, ffn + ":residual", {x, b.op(Op::Mul, ffn + ":gated", {mod[5], h})});
   return {x, k, v};
 }

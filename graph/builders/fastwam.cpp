@@ -16,12 +16,7 @@ struct TimeConditioning {
 };
 
 TimeConditioning time_conditioning(Builder& b, const std::string& expert, const ExpertConfig& cfg, ValueId temb) {
-  ValueId p = b.op(Op::SiLU, expert + ".time_projection.0:out", {temb});
-  return {temb, b.linear(expert + ".time_projection.1", p, 6 * cfg.hidden_dim)};
-}
-
-ValueId sinusoid(Builder& b, const std::string& name, ValueId t, int64_t dim) {
-  return b.op(Op::Sinusoid, name, {t}, Attrs().set("dim", double(dim)).set("scale", 1000.0));
+  return {temb, b.time_projection(expert, temb, cfg.hidden_dim)};
 }
 
 void build_prologue(Graph& g, const ModelConfig& c, const LoraMap& lora) {
@@ -51,7 +46,7 @@ void build_prologue(Graph& g, const ModelConfig& c, const LoraMap& lora) {
   ValueId x = b.op(Op::Linear, kVideo + ".patch_embedding:out", {patches, pw, pb});
 
   const ValueId t0 = g.add_constant("video_t", Tensor::from_f32({1}, {0.0f}));
-  const ValueId temb = b.time_mlp(kVideo + ".time_embedding", sinusoid(b, kVideo + ":sinusoid", t0, vc.freq_dim), vc.hidden_dim);
+  const ValueId temb = b.time_mlp(kVideo + ".time_embedding", b.sinusoid(kVideo + ":sinusoid", t0, vc.freq_dim), vc.hidden_dim);
   const TimeConditioning time = time_conditioning(b, kVideo, vc, temb);
   WanBlockInputs in;
   in.time_projection = time.projection;
@@ -85,10 +80,10 @@ void build_step(Graph& g, const ModelConfig& c, const FastWamOptions& o) {
   const ValueId mask = g.add_input("context_mask", DType::U8, {c.context_tokens()});
 
   // e = (1 - g) time_embedding(sin(t)) + g interval_embedding(sin(t - r)) (AnyFlow interval conditioning).
-  ValueId temb = b.time_mlp(kAction + ".time_embedding", sinusoid(b, kAction + ":sinusoid_t", t, ac.freq_dim), ac.hidden_dim);
+  ValueId temb = b.time_mlp(kAction + ".time_embedding", b.sinusoid(kAction + ":sinusoid_t", t, ac.freq_dim), ac.hidden_dim);
   if (o.interval && c.has_interval) {
     const ValueId dt = b.op(Op::Sub, kAction + ":interval", {t, r});
-    const ValueId iemb = b.time_mlp(kAction + ".interval_embedding", sinusoid(b, kAction + ":sinusoid_interval", dt, ac.freq_dim), ac.hidden_dim);
+    const ValueId iemb = b.time_mlp(kAction + ".interval_embedding", b.sinusoid(kAction + ":sinusoid_interval", dt, ac.freq_dim), ac.hidden_dim);
     temb = b.op(Op::Add, kAction + ":temb", {b.affine(kAction + ":temb_time", temb, 1.0 - c.interval_gate, 0.0),
                                               b.affine(kAction + ":temb_interval", iemb, c.interval_gate, 0.0)});
   }

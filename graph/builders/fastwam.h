@@ -5,6 +5,7 @@
 #pragma once
 
 #include "graph/builders/blocks.h"
+#include "graph/builders/model_graphs.h"
 #include "graph/ir.h"
 #include "graph/model_config.h"
 
@@ -13,18 +14,6 @@ namespace wam {
 struct FastWamOptions {
   LoraMap lora;         // adapters on base projections (empty: none)
   bool interval = true; // the student's interval branch (if the config has one); false builds the teacher (r ignored)
-};
-
-struct ModelGraphs {
-  Graph prologue{"prologue"};
-  Graph step{"step"};
-  Graph scheduler{"scheduler"};  // empty (no nodes) for a config without a scheduler
-  // The prologue inputs that stay the same through an episode (the instruction): what depends on them alone
-  // is computed once per instruction (graph/passes/instruction_split.h).
-  std::vector<std::string> instruction_inputs;
-  // The camera canvas's encoder (graph/builders/wan_vae.h), producing the prologue's `obs_latent`; empty (no
-  // nodes) when the model is compiled without one.
-  Graph encoder{"encoder"};
 };
 
 ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options);

@@ -13,6 +13,7 @@
 
 #include "engine/arena.h"
 #include "engine/reference_executor.h"
+#include "graph/builders/blocks.h"
 #include "graph/pipeline.h"
 #include "tests/graph/passes/pass_test_util.h"
 #include "tests/kernels/kernel_test_util.h"
@@ -207,6 +208,113 @@ TEST(PlanJointKeys, AnAttentionReadsTheConcatsParts) {
       const TensorMap got = run_plan(*plan, in, arena, pool), want = run_reference(g, TensorMap{}, in);
       for (const auto& [name, t] : want) EXPECT_TRUE(all_close(got.at(name), t, testing::kAtol, testing::kRtol)) << what << " " << name;
     }
+  }
+}
+
+// Streams of different widths in one attention (graph/builders/blocks.h joint_attention; Motus's three experts): each
+// stream projected from its own width into the shared head space, the first one's q and k rotated by RoPE (RoPE on
+// a slice of the joined tokens: Motus's video stream), keys and values concatenated, one Attention with a U8 key mask
+// itself a Concat of masks, the output split back per stream and projected to the stream's width. Every ISA's plan
+// equals the reference executor, and each stream's slice equals an attention of its queries alone over all the keys.
+struct JointStreams {
+  Graph graph{"joint_streams"};
+  TensorMap weights, inputs;
+};
+
+// Streams of widths 8, 6, 12 with 5, 3 and `rows2` tokens (the last `pad` of them masked out), 2 heads of 8.
+JointStreams joint_streams(int64_t rows2, int64_t pad, bool check_rows) {
+  JointStreams j;
+  Graph& g = j.graph;
+  const LoraMap no_lora;
+  Builder b(g, no_lora);
+  const std::vector<std::pair<int64_t, int64_t>> streams = {{5, 8}, {3, 6}, {rows2, 12}};  // tokens, width
+  const Attrs attn = Attrs().set("heads", 2.0).set("head_dim", 8.0);
+  const RopeTables rope = rope_1d(g, "rope", 5, 8);
+  uint32_t seed = 40;
+  std::vector<AttentionStream> parts;
+  for (size_t i = 0; i < streams.size(); ++i) {
+    const auto [rows, width] = streams[i];
+    const std::string s = cat("s", i);
+    const ValueId x = g.add_input(s, DType::F32, {rows, width});
+    std::vector<float> values = testing::random_floats(size_t(rows * width), seed++);
+    if (i == 2)  // the pad rows hold values far from the real ones: the mask alone keeps them out
+      for (int64_t r = rows - pad; r < rows; ++r)
+        for (int64_t c = 0; c < width; ++c) values[size_t(r * width + c)] = 40.0f * float((r + c) % 3) - 20.0f;
+    j.inputs[s] = Tensor::from_f32({rows, width}, values);
+    AttentionStream p;
+    for (const char* w : {"q", "k", "v"}) {
+      const std::string path = s + "." + w;
+      j.weights[path + ".weight"] = Tensor::from_f32({16, width}, testing::random_floats(size_t(16 * width), 100 + seed++));
+      j.weights[path + ".bias"] = Tensor::from_f32({16}, testing::random_floats(16, 100 + seed++));
+      (w[0] == 'q' ? p.q : w[0] == 'k' ? p.k : p.v) = b.linear(path, x, 16);
+    }
+    if (i == 0) {
+      p.q = b.op(Op::Rope, "s0.rope_q", {p.q, rope.cos, rope.sin}, Attrs().set("heads", 2.0));
+      p.k = b.op(Op::Rope, "s0.rope_k", {p.k, rope.cos, rope.sin}, Attrs().set("heads", 2.0));
+    }
+    parts.push_back(p);
+  }
+  Tensor ones = Tensor::zeros(DType::U8, {8});
+  std::fill_n(ones.mutable_data_as<uint8_t>(), 8, uint8_t(1));
+  j.inputs["m"] = Tensor::zeros(DType::U8, {rows2});
+  std::fill_n(j.inputs["m"].mutable_data_as<uint8_t>(), rows2 - pad, uint8_t(1));
+  const ValueId mask = b.op(Op::Concat, "mask", {g.add_constant("ones", ones), g.add_input("m", DType::U8, {rows2})}, Attrs().set("axis", 0));
+  const std::vector<ValueId> o = joint_attention(b, "joint", parts, mask, attn);
+  for (size_t i = 0; i < o.size(); ++i) {
+    const std::string s = cat("s", i);
+    j.weights[s + ".o.weight"] = Tensor::from_f32({streams[i].second, 16}, testing::random_floats(size_t(16 * streams[i].second), 200 + seed++));
+    g.add_output(cat("y", i), b.linear(s + ".o", o[i], streams[i].second, false));
+    if (!check_rows) continue;
+    // The same queries alone over the joined keys and values (the joint Concats, read twice).
+    g.add_output(cat("o", i), o[i]);
+    g.add_output(cat("alone", i),
+                 b.op(Op::Attention, cat("alone", i), {parts[i].q, g.find("joint:joint_k"), g.find("joint:joint_v"), mask}, attn));
+  }
+  return j;
+}
+
+TEST(PlanJointStreams, StreamsOfDifferentWidthsShareOneAttention) {
+  const JointStreams j = joint_streams(4, 1, true);
+  const TensorMap want = run_reference(j.graph, j.weights, j.inputs);
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(want.at(cat("o", i)).to_f32(), want.at(cat("alone", i)).to_f32()) << i;
+  for (kernels::Isa isa : testing::all_isas()) {
+    if (!kernels::isa_supported(isa)) continue;
+    for (DType dtype : {DType::F32, DType::BF16}) {
+      WeightStorePacked weights(j.weights, dtype);
+      ThreadPool pool(2);
+      auto plan = Plan::build(j.graph, weights, PlanOptions{dtype, isa, pool.threads(), {}});
+      Arena arena;
+      const TensorMap got = run_plan(*plan, j.inputs, arena, pool);
+      const bool bf16 = dtype == DType::BF16;
+      for (const auto& [name, t] : want)
+        EXPECT_TRUE(all_close(got.at(name), t, bf16 ? testing::kBf16Atol : testing::kAtol, bf16 ? testing::kBf16Rtol : testing::kRtol))
+            << kernels::isa_name(isa) << " " << dtype_name(dtype) << " " << name;
+    }
+  }
+}
+
+// A stream of variable length (Motus's und stream) padded to the plan's length with its padded keys masked is exact:
+// the other streams and the stream's real rows are those of the graph at the real length. Bitwise on the reference
+// executor (the masked keys add exact zeros after every real one); within the fp32 tolerance on every ISA.
+TEST(PlanJointStreams, APaddedStreamWithMaskedKeysIsExact) {
+  const JointStreams padded = joint_streams(6, 2, false), real = joint_streams(4, 0, false);
+  auto rows = [](const Tensor& t, int64_t n) {
+    std::vector<float> v = t.to_f32();
+    v.resize(size_t(n * t.dim(1)));
+    return v;
+  };
+  const TensorMap a = run_reference(padded.graph, padded.weights, padded.inputs), b = run_reference(real.graph, real.weights, real.inputs);
+  EXPECT_EQ(a.at("y0").to_f32(), b.at("y0").to_f32());
+  EXPECT_EQ(a.at("y1").to_f32(), b.at("y1").to_f32());
+  EXPECT_EQ(rows(a.at("y2"), 4), b.at("y2").to_f32());
+  for (kernels::Isa isa : testing::all_isas()) {
+    if (!kernels::isa_supported(isa)) continue;
+    WeightStorePacked weights(padded.weights, DType::F32);
+    ThreadPool pool(2);
+    Arena arena;
+    const TensorMap got = run_plan(*Plan::build(padded.graph, weights, PlanOptions{DType::F32, isa, pool.threads(), {}}), padded.inputs, arena, pool);
+    for (const char* y : {"y0", "y1"}) EXPECT_TRUE(all_close(got.at(y), b.at(y), testing::kAtol, testing::kRtol)) << kernels::isa_name(isa) << " " << y;
+    EXPECT_TRUE(all_close(rows(got.at("y2"), 4), b.at("y2").to_f32(), testing::kAtol, testing::kRtol)) << kernels::isa_name(isa);
   }
 }
 

@@ -85,6 +85,14 @@ TEST_F(ShapeInference, ConcatSliceReshape) {
   EXPECT_EQ(node(Op::Reshape, {b}, Attrs().set("shape", Shape{1, 12})).shape, (Shape{1, 12}));
 }
 
+// Masks join as streams do (the keys of streams in one attention): a Concat of U8 values is U8.
+TEST_F(ShapeInference, ConcatOfMasksIsAMask) {
+  const Value m = g.value(g.add_node(Op::Concat, "mask", {in("m0", {3}, DType::U8), in("m1", {2}, DType::U8)}, Attrs().set("axis", 0)));
+  EXPECT_EQ(m.shape, (Shape{5}));
+  EXPECT_EQ(m.dtype, DType::U8);
+  EXPECT_EQ(node(Op::Concat, {in("f0", {3}), in("f1", {2})}, Attrs().set("axis", 0)).dtype, DType::F32);
+}
+
 TEST_F(ShapeInference, Sinusoid) {
   EXPECT_EQ(node(Op::Sinusoid, {in("t", {1})}, Attrs().set("dim", 16.0).set("scale", 1000.0)).shape, (Shape{16}));
 }
@@ -232,6 +240,7 @@ TEST_F(Rejections, Concat) {
   EXPECT_TRUE(rejects(Op::Concat, {a, in("b", {2, 4})}, Attrs().set("axis", 0), "[2, 4] vs [2, 3]"));
   EXPECT_TRUE(rejects(Op::Concat, {a, a}, Attrs().set("axis", 2), "out of range"));
   EXPECT_TRUE(rejects(Op::Concat, {a, a}, {}, "axis"));
+  EXPECT_TRUE(rejects(Op::Concat, {in("m", {3}, DType::U8), in("f", {2})}, Attrs().set("axis", 0), "input 1 is F32, input 0 U8"));
 }
 
 TEST_F(Rejections, Slice) {
