@@ -11,6 +11,7 @@
 #include "graph/passes/hoisting.h"
 #include "graph/passes/instruction_split.h"
 #include "graph/passes/lora_fusion.h"
+#include "graph/passes/weight_layout.h"
 
 namespace wam {
 namespace {
@@ -70,6 +71,10 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
   ctx.evaluate = evaluate;
   Graph prologue = graphs.prologue, step = graphs.step;
 
+  // 0. Weights re-laid out by graph nodes (Motus's einsum q/k/v) become derived weights: every later pass, and
+  // the plans' GEMMs, then see plain weights.
+  run_weight_layout(prologue, ctx);
+  run_weight_layout(step, ctx);
   // 1. LoRA first: fused projections are plain Linears that every later pass understands.
   if (!options.keep_lora) {
     run_lora_fusion(prologue, ctx);
@@ -127,6 +132,8 @@ CompiledModel compile_model(const ModelConfig& config, const ModelGraphs& graphs
     CompiledTeacher t{teacher->prologue, teacher->step};
     PassContext tctx = ctx;
     tctx.report.clear();
+    run_weight_layout(t.prologue, tctx);
+    run_weight_layout(t.step, tctx);
     run_hoisting(t.prologue, t.step, tctx);
     for (Graph* g : {&t.prologue, &t.step}) {
       run_constant_folding(*g, tctx);

@@ -36,7 +36,7 @@ wam_test(graph_test
 wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
 
 wam_test(graph_passes_test
-  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/instruction_split_test.cpp graph/passes/fusion_test.cpp graph/pipeline_test.cpp
+  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/instruction_split_test.cpp graph/passes/fusion_test.cpp graph/passes/weight_layout_test.cpp graph/pipeline_test.cpp
   LIBS wam_runtime)
 
 wam_test(memory_plan_test SOURCES graph/passes/memory_plan_test.cpp LIBS wam_graph)
