@@ -32,7 +32,34 @@ struct VideoConfig : ExpertConfig {
 struct ActionConfig : ExpertConfig {
   int64_t action_dim = 0;
   int64_t horizon = 0;
+  int64_t num_registers = 0;  // motus: register tokens after the actions (fastwam has none)
 };
+
+// motus's understanding expert (docs/motus.md): no time input and no cross-attention; it attends in the video
+// expert's head space. Its input is a VLM's last hidden states, through `vlm_adapter`.
+struct UndConfig {
+  int64_t hidden_dim = 0;
+  int64_t ffn_dim = 0;
+  int64_t num_layers = 0;
+  double eps = 1e-5;
+  int64_t vlm_input_dim = 0;
+  // "linear" (one Linear) or "mlp<N>x_silu" (N Linears with SiLU between), upstream's build_mlp names.
+  std::string vlm_projector_type;
+};
+
+// The Linear layers of a projector type (upstream's build_mlp): "linear" 1, "mlp<N>x_silu" N (N in 1..128);
+// 0 for anything else.
+inline int64_t projector_layers(const std::string& type) {
+  if (type == "linear") return 1;
+  const std::string head = "mlp", tail = "x_silu";
+  if (type.size() <= head.size() + tail.size() || type.compare(0, head.size(), head) != 0 ||
+      type.compare(type.size() - tail.size(), tail.size(), tail) != 0)
+    return 0;
+  const std::string digits = type.substr(head.size(), type.size() - head.size() - tail.size());
+  if (digits.size() > 3 || digits[0] == '0' || digits.find_first_not_of("0123456789") != std::string::npos) return 0;
+  const int64_t n = std::stoll(digits);
+  return n <= 128 ? n : 0;
+}
 
 struct SchedulerConfig {
   int64_t width = 0;
@@ -75,16 +102,19 @@ struct CanvasConfig {
 };
 
 struct ModelConfig {
-  std::string family;
+  std::string family;  // "fastwam" or "motus"
   VideoConfig video;
-  ActionConfig action;
+  ActionConfig action;  // motus: attends in the video's head space (num_heads, head_dim copied from video), no text
+  UndConfig und;        // motus only
   int64_t text_len = 0;       // context.text_len
   int64_t proprio_dim = 0;    // context.proprio_dim
+  int64_t vlm_max_len = 0;    // motus: context.vlm_max_len, the most VLM feature rows a call may give
   // context.prompt_template: what an instruction is formatted into before its text embeddings are looked up
   // (importer/prompt_template.h, runtime/text_cache.h). Empty: none given, so `wam run --instruction` refuses.
   std::string prompt_template;
   int64_t latent_h = 0;       // observation.latent_h
   int64_t latent_w = 0;       // observation.latent_w
+  int64_t num_video_frames = 0;  // motus: observation.num_video_frames, predicted frames (a multiple of 4)
   std::optional<CanvasConfig> canvas;  // observation.canvas; absent: images cannot be fed, only obs_latent
   // observation.encoder ("wan2.2-vae"), latent_mean and latent_std (video.in_dim each): the image encoder the
   // latent comes from and its per-channel normalization z = (mu - mean) / std. Empty: not given (a bundle
@@ -107,10 +137,15 @@ struct ModelConfig {
   // is fused like a student's.
   bool teacher_only() const { return !has_interval && !has_scheduler; }
 
+  // The tokens of one latent frame (fastwam's whole video prefix).
   int64_t video_tokens() const {
     return (latent_h / video.patch_size[1]) * (latent_w / video.patch_size[2]);
   }
-  int64_t context_tokens() const { return text_len + 1; }  // text + the proprio token
+  int64_t context_tokens() const { return text_len + 1; }  // fastwam: text + the proprio token
+  // motus: the latent's frames (the conditioning frame and num_video_frames / 4 predicted ones), and the action
+  // stream's tokens [state ; H actions ; registers].
+  int64_t latent_frames() const { return 1 + num_video_frames / 4; }
+  int64_t action_tokens() const { return 1 + action.horizon + action.num_registers; }
 };
 
 }  // namespace wam

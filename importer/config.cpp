@@ -215,19 +215,8 @@ CanvasConfig read_canvas(const Fields& obs, const ModelConfig& c) {
   return canvas;
 }
 
-ModelConfig parse(const json& root) {
-  const Fields top(root, "");
-  // `synth` is what `wam synth` records about how it made the export, `source` what a converter records about
-  // the checkpoint it read (scripts/import-fastwam); both informational only.
-  top.only({"format", "format_version", "family", "video", "action", "context", "observation", "schedule", "budgets",
-            "interval", "scheduler", "thresholds", "source", "synth"});
-  ModelConfig c;
-  if (top.string("format") != "anystep-wam-export") fail("format: expected \"anystep-wam-export\", got ", Fields::shown(top.get("format")));
-  if (top.positive_int("format_version") != kFormatVersion)
-    fail("format_version: this engine reads version ", kFormatVersion, ", got ", Fields::shown(top.get("format_version")));
-  c.family = top.string("family");
-  if (c.family != "fastwam") fail("family: expected \"fastwam\" (the only family built so far), got \"", c.family, "\"");
-
+// The video section, the same fields for both families: Wan's DiT.
+void read_video(const Fields& top, ModelConfig& c) {
   const Fields video = top.object("video");
   video.only({"hidden_dim", "ffn_dim", "num_heads", "head_dim", "num_layers", "text_dim", "freq_dim", "eps", "in_dim",
               "out_dim", "patch_size"});
@@ -242,8 +231,13 @@ ModelConfig parse(const json& root) {
     if (patch[i].get<int64_t>() > kMaxTokens) fail("video.patch_size: expected at most ", kMaxTokens, ", got ", Fields::shown(patch));
     c.video.patch_size[i] = patch[i].get<int64_t>();
   }
-  if (c.video.patch_size[0] != 1) fail("video.patch_size: the first-frame prefix needs a temporal patch of 1, got ", c.video.patch_size[0]);
+  if (c.video.head_dim < 6) fail("video.head_dim: 3D RoPE needs at least 6, got ", c.video.head_dim);
+}
 
+// fastwam's action, context and observation sections (docs/export-format.md).
+void read_fastwam(const Fields& top, ModelConfig& c) {
+  if (c.video.patch_size[0] != 1) fail("video.patch_size: the first-frame prefix needs a temporal patch of 1, got ", c.video.patch_size[0]);
+  const Fields video = top.object("video");
   const Fields action = top.object("action");
   action.only({"hidden_dim", "ffn_dim", "num_heads", "head_dim", "num_layers", "text_dim", "freq_dim", "eps", "action_dim",
                "horizon"});
@@ -257,7 +251,6 @@ ModelConfig parse(const json& root) {
       fail("action.", key, ": must equal video.", key, " (", Fields::shown(video.get(key)), ") for joint attention, got ",
            Fields::shown(action.get(key)));
   }
-  if (c.video.head_dim < 6) fail("video.head_dim: 3D RoPE needs at least 6, got ", c.video.head_dim);
   if (c.action.attn_dim() > kMaxWidth)
     fail("action.num_heads: num_heads x head_dim = ", c.action.attn_dim(), " exceeds ", kMaxWidth);
   if (c.action.horizon * c.action.head_dim > kMaxRopeElements)
@@ -300,8 +293,102 @@ ModelConfig parse(const json& root) {
       }
     }
   }
+}
+
+// motus's action, und, context and observation sections (docs/export-format.md, "family motus"): three experts
+// of different widths in one attention, in the video's head space.
+void read_motus(const Fields& top, ModelConfig& c) {
+  if (c.video.patch_size != std::array<int64_t, 3>{1, 2, 2})
+    fail("video.patch_size: motus's token grid is [T, latent_h / 2, latent_w / 2] (upstream's grid_sizes), so it must be [1, 2, 2], got ",
+         Fields::shown(top.object("video").get("patch_size")));
+  if (c.video.hidden_dim != c.video.attn_dim())
+    fail("video.hidden_dim: Wan's width is num_heads x head_dim = ", c.video.attn_dim(), ", got ", c.video.hidden_dim);
+  const Fields action = top.object("action");
+  // No num_heads, head_dim or text_dim: the action expert attends in the video's head space and has no
+  // cross-attention.
+  action.only({"hidden_dim", "ffn_dim", "num_layers", "freq_dim", "eps", "action_dim", "horizon", "num_registers"});
+  c.action.hidden_dim = action.positive_int("hidden_dim");
+  c.action.ffn_dim = action.positive_int("ffn_dim");
+  c.action.num_layers = action.positive_int("num_layers", kMaxLayers);
+  c.action.freq_dim = action.positive_int("freq_dim");
+  if (c.action.freq_dim != 256) fail("action.freq_dim: must be 256 (upstream's ActionExpert hard-codes it), got ", c.action.freq_dim);
+  c.action.eps = action.number("eps", 0.0, 1.0, true);
+  c.action.action_dim = action.positive_int("action_dim");
+  c.action.horizon = action.positive_int("horizon", kMaxTokens);
+  c.action.num_registers = action.positive_int("num_registers", kMaxTokens);
+  c.action.num_heads = c.video.num_heads, c.action.head_dim = c.video.head_dim;
+
+  const Fields und = top.object("und");
+  und.only({"hidden_dim", "ffn_dim", "num_layers", "eps", "vlm_input_dim", "vlm_projector_type"});
+  c.und.hidden_dim = und.positive_int("hidden_dim");
+  c.und.ffn_dim = und.positive_int("ffn_dim");
+  c.und.num_layers = und.positive_int("num_layers", kMaxLayers);
+  c.und.eps = und.number("eps", 0.0, 1.0, true);
+  c.und.vlm_input_dim = und.positive_int("vlm_input_dim");
+  c.und.vlm_projector_type = und.string("vlm_projector_type");
+  if (projector_layers(c.und.vlm_projector_type) == 0)
+    fail("und.vlm_projector_type: expected \"linear\" or \"mlp<N>x_silu\" with N in 1..", kMaxLayers, ", got \"",
+         c.und.vlm_projector_type, "\"");
+
+  // The three experts' blocks run side by side, one joint attention per layer.
+  for (const auto& [key, layers] : {std::pair{"action", c.action.num_layers}, std::pair{"und", c.und.num_layers}})
+    if (layers != c.video.num_layers)
+      fail(key, ".num_layers: must equal video.num_layers (", c.video.num_layers, "): the three experts share one attention per layer, got ",
+           layers);
+
+  const Fields context = top.object("context");
+  context.only({"text_len", "proprio_dim", "vlm_max_len"});
+  c.text_len = context.positive_int("text_len", kMaxTokens);
+  c.proprio_dim = context.positive_int("proprio_dim");
+  c.vlm_max_len = context.positive_int("vlm_max_len", kMaxTokens);
+
+  const Fields obs = top.object("observation");
+  obs.only({"latent_h", "latent_w", "num_video_frames"});
+  c.latent_h = obs.positive_even_int("latent_h");
+  c.latent_w = obs.positive_even_int("latent_w");
+  c.num_video_frames = obs.positive_int("num_video_frames", kMaxTokens);
+  if (c.num_video_frames % 4)
+    fail("observation.num_video_frames: expected a multiple of 4 (the VAE's time stride: 1 + num_video_frames / 4 latent frames), got ",
+         c.num_video_frames);
+  if (c.action.horizon % c.num_video_frames)
+    fail("action.horizon: expected a multiple of observation.num_video_frames (", c.num_video_frames,
+         ": upstream's chunk is num_video_frames x video_action_freq_ratio), got ", c.action.horizon);
+  const int64_t video = c.latent_frames() * c.video_tokens();
+  const int64_t joint = video + c.action_tokens() + c.vlm_max_len;
+  if (c.latent_h > kMaxTokens || c.latent_w > kMaxTokens || joint > kMaxTokens || video * c.video.head_dim > kMaxRopeElements)
+    fail("observation: ", video, " video tokens, ", joint, " in the joint attention, exceed ", kMaxTokens, " tokens or ",
+         kMaxRopeElements, " RoPE table elements");
+}
+
+ModelConfig parse(const json& root) {
+  const Fields top(root, "");
+  // `synth` is what `wam synth` records about how it made the export, `source` what a converter records about
+  // the checkpoint it read (scripts/import-fastwam); both informational only. `und` is motus's.
+  if (root.is_object() && root.contains("family") && root["family"] == "motus")
+    top.only({"format", "format_version", "family", "video", "action", "und", "context", "observation", "schedule", "budgets",
+              "interval", "scheduler", "thresholds", "source", "synth"});
+  else
+    top.only({"format", "format_version", "family", "video", "action", "context", "observation", "schedule", "budgets",
+              "interval", "scheduler", "thresholds", "source", "synth"});
+  ModelConfig c;
+  if (top.string("format") != "anystep-wam-export") fail("format: expected \"anystep-wam-export\", got ", Fields::shown(top.get("format")));
+  if (top.positive_int("format_version") != kFormatVersion)
+    fail("format_version: this engine reads version ", kFormatVersion, ", got ", Fields::shown(top.get("format_version")));
+  c.family = top.string("family");
+  if (c.family != "fastwam" && c.family != "motus") fail("family: expected \"fastwam\" or \"motus\", got \"", c.family, "\"");
+  read_video(top, c);
+  if (c.family == "motus") read_motus(top, c);
+  else read_fastwam(top, c);
   top.object("schedule").only({"shift"});
   c.shift = top.object("schedule").number("shift", 0.0, 1000.0, true);
+  if (c.family == "motus") {
+    if (c.shift != 1.0)
+      fail("schedule.shift: motus denoises on the linear schedule t_i = 1 - i/K (upstream's), so it must be 1, got ", c.shift);
+    for (const char* key : {"interval", "scheduler", "thresholds"})
+      if (top.has(key))
+        fail(key, ": not built for family motus yet (issue 22: a motus export is a teacher so far; its interval branch and "
+             "scheduler come with its runtime)");
+  }
 
   if (top.has("budgets")) {
     const json& budgets = top.get("budgets");
@@ -390,16 +477,22 @@ std::string config_to_json(const ModelConfig& c) {
     return json{{"hidden_dim", e.hidden_dim}, {"ffn_dim", e.ffn_dim}, {"num_heads", e.num_heads}, {"head_dim", e.head_dim},
                 {"num_layers", e.num_layers}, {"text_dim", e.text_dim}, {"freq_dim", e.freq_dim}, {"eps", e.eps}};
   };
+  const bool motus = c.family == "motus";
   json video = expert(c.video);
   video["in_dim"] = c.video.in_dim;
   video["out_dim"] = c.video.out_dim;
   video["patch_size"] = c.video.patch_size;
-  json action = expert(c.action);
+  json action = motus ? json{{"hidden_dim", c.action.hidden_dim}, {"ffn_dim", c.action.ffn_dim}, {"num_layers", c.action.num_layers},
+                             {"freq_dim", c.action.freq_dim}, {"eps", c.action.eps}}
+                      : expert(c.action);
   action["action_dim"] = c.action.action_dim;
   action["horizon"] = c.action.horizon;
+  if (motus) action["num_registers"] = c.action.num_registers;
   json context = {{"text_len", c.text_len}, {"proprio_dim", c.proprio_dim}};
+  if (motus) context["vlm_max_len"] = c.vlm_max_len;
   if (!c.prompt_template.empty()) context["prompt_template"] = c.prompt_template;
   json observation = {{"latent_h", c.latent_h}, {"latent_w", c.latent_w}};
+  if (motus) observation["num_video_frames"] = c.num_video_frames;
   if (c.canvas) {
     json cameras = json::array();
     for (const CanvasCamera& k : c.canvas->cameras)
@@ -422,6 +515,9 @@ std::string config_to_json(const ModelConfig& c) {
                {"observation", observation},
                {"schedule", {{"shift", c.shift}}},
                {"budgets", c.budgets}};
+  if (motus)
+    root["und"] = {{"hidden_dim", c.und.hidden_dim}, {"ffn_dim", c.und.ffn_dim}, {"num_layers", c.und.num_layers},
+                   {"eps", c.und.eps}, {"vlm_input_dim", c.und.vlm_input_dim}, {"vlm_projector_type", c.und.vlm_projector_type}};
   if (c.has_interval) root["interval"] = {{"gate", c.interval_gate}};
   if (c.has_scheduler) {
     json thresholds = json::object();

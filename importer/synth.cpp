@@ -14,6 +14,7 @@
 #include "importer/export.h"
 #include "importer/prompt_template.h"
 #include "importer/safetensors.h"
+#include "importer/synth_writer.h"
 
 namespace wam {
 namespace {
@@ -25,14 +26,12 @@ bool ends_with(const std::string& s, const std::string& suffix) {
   return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
-// How a tensor is initialized, from its name and shape (docs/synth.md). Values are offset + spread * u.
-struct Init {
-  float offset = 0, spread = 0;
-};
+using synth::Init;
+using synth::Spec;
+using synth::with_std;
 
+// How a tensor is initialized, from its name and shape (docs/synth.md). Values are offset + spread * u.
 Init init_for(const std::string& name, const Shape& shape, const ModelConfig& c, int64_t rank) {
-  const float sqrt3 = std::sqrt(3.0f);
-  auto with_std = [&](double std) { return Init{0.0f, float(std * sqrt3)}; };
   if (ends_with(name, ".bias") || ends_with(name, "_bias")) return with_std(0.02);
   if (ends_with(name, "norm_q.weight") || ends_with(name, "norm_k.weight") || name.find("norm") != std::string::npos)
     return Init{1.0f, 0.1f};
@@ -47,56 +46,7 @@ Init init_for(const std::string& name, const Shape& shape, const ModelConfig& c,
   return with_std(std);
 }
 
-struct Spec {
-  std::string name;  // name written to the file
-  std::string key;   // canonical name: the generator key, so a tensor's values do not depend on its file
-  Shape shape;
-};
-
-void fill_tensor(const Spec& spec, DType dtype, uint64_t seed, const ModelConfig& c, int64_t rank, std::vector<std::byte>& out) {
-  const Init init = init_for(spec.key, spec.shape, c, rank);
-  const uint64_t key = stream_key(seed, spec.key);
-  const int64_t count = numel(spec.shape);
-  for (int64_t i = 0; i < count; ++i) {
-    const float v = init.offset + init.spread * uniform_at(key, uint64_t(i));
-    if (dtype == DType::BF16) {
-      const uint16_t b = f32_to_bf16(v);
-      std::memcpy(out.data() + 2 * i, &b, 2);
-    } else {
-      std::memcpy(out.data() + 4 * i, &v, 4);
-    }
-  }
-}
-
-void write_specs(const fs::path& path, const std::vector<Spec>& specs, DType dtype, const SynthOptions& o,
-                 const ModelConfig& c, int64_t rank, const std::function<void(const std::string&)>& progress) {
-  std::vector<TensorSpec> header;
-  uint64_t total = 0;
-  for (const Spec& s : specs) {
-    header.push_back({s.name, dtype, s.shape});
-    total += uint64_t(numel(s.shape)) * dtype_size(dtype);
-  }
-  uint64_t done = 0;
-  int reported = 0;
-  write_safetensors_streamed(path, header, {{"format", "pt"}}, [&](size_t i, std::vector<std::byte>& bytes) {
-    fill_tensor(specs[i], dtype, o.seed, c, rank, bytes);
-    done += bytes.size();
-    const int percent = total ? int(100 * done / total) : 100;
-    if (progress && total > (64u << 20) && percent / 10 > reported / 10) {
-      reported = percent;
-      progress(cat("  ", path.filename().string(), ": ", percent, "% of ", total >> 20, " MiB"));
-    }
-  });
-}
-
 void write_text(const fs::path& path, const std::string& text) { write_file_atomically(path, text); }
-
-std::vector<double> random_vector(uint64_t seed, const std::string& name, size_t size, double offset, double spread) {
-  const uint64_t key = stream_key(seed, name);
-  std::vector<double> v(size);
-  for (size_t i = 0; i < size; ++i) v[i] = offset + spread * double(uniform_at(key, i));
-  return v;
-}
 
 }  // namespace
 
@@ -205,11 +155,12 @@ ModelConfig preset_config(const std::string& preset, const std::string& task) {
 }
 
 void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::function<void(const std::string&)>& progress) {
-  if (o.family != "fastwam") fail("--family: only 'fastwam' is built so far, got '", o.family, "'");
+  if (o.family != "fastwam" && o.family != "motus") fail("--family: expected fastwam or motus, got '", o.family, "'");
   if (o.dtype != DType::F32 && o.dtype != DType::BF16) fail("--dtype: expected f32 or bf16");
   if (o.shards < 1 || o.shards > 99) fail("--shards: expected 1..99, got ", o.shards);
   if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
     fail(dir.string(), ": exists and is not an empty directory; refusing to overwrite it");
+  if (o.family == "motus") return synthesize_motus_export(dir, o, progress);
   ModelConfig c = preset_config(o.preset, o.task);
   const int64_t rank = o.lora_rank > 0 ? o.lora_rank : (o.preset == "tiny" ? 4 : o.preset == "small" ? 16 : 128);
   if (o.lora_rank == 0 || o.lora_rank < -1) fail("--lora-rank: expected a positive integer, got ", o.lora_rank);
@@ -236,11 +187,13 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
       const Value& v = g->value(id);
       if (!seen.insert(v.name).second) continue;
       const bool in_adapter = v.name.find(".lora_") != std::string::npos || v.name.find("interval_embedding") != std::string::npos;
-      (in_adapter ? adapter_specs : base_specs).push_back({in_adapter ? "base_model.model." + v.name : v.name, v.name, v.shape});
+      (in_adapter ? adapter_specs : base_specs)
+          .push_back({in_adapter ? "base_model.model." + v.name : v.name, v.name, v.shape, init_for(v.name, v.shape, c, rank), {}});
     }
   for (ValueId id : adapted.scheduler.weights()) {
     const Value& v = adapted.scheduler.value(id);
-    scheduler_specs.push_back({v.name, "scheduler." + v.name, v.shape});
+    const std::string key = "scheduler." + v.name;
+    scheduler_specs.push_back({v.name, key, v.shape, init_for(key, v.shape, c, rank), {}});
   }
 
   if (o.teacher_only) {  // the same base weights; nothing of AnyStep
@@ -260,38 +213,7 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
     write_text(dir / "config.json", j.dump(2) + "\n");
   }
   say(cat("config.json: fastwam preset ", o.preset, ", task ", o.task, " (seed ", o.seed, ")"));
-
-  if (o.shards == 1) {
-    write_specs(dir / "model.safetensors", base_specs, o.dtype, o, c, rank, progress);
-    say(cat("model.safetensors: ", base_specs.size(), " tensors"));
-  } else {
-    // Contiguous groups of roughly equal bytes, as HF's save_pretrained does; never an empty shard.
-    if (size_t(o.shards) > base_specs.size())
-      fail("--shards: ", o.shards, " shards for ", base_specs.size(), " tensors would leave some empty");
-    uint64_t total = 0;
-    for (const Spec& s : base_specs) total += uint64_t(numel(s.shape)) * dtype_size(o.dtype);
-    json weight_map = json::object();
-    size_t next = 0;
-    for (int shard = 0; shard < o.shards; ++shard) {
-      char file[64];
-      std::snprintf(file, sizeof file, "model-%05d-of-%05d.safetensors", shard + 1, o.shards);
-      std::vector<Spec> part;
-      const uint64_t limit = total * uint64_t(shard + 1) / uint64_t(o.shards);
-      uint64_t bytes = 0;
-      for (size_t i = 0; i < next; ++i) bytes += uint64_t(numel(base_specs[i].shape)) * dtype_size(o.dtype);
-      // Each shard takes at least one tensor and leaves at least one for every shard after it.
-      while (next < base_specs.size() && (part.empty() || ((bytes < limit || shard == o.shards - 1) &&
-                                                          base_specs.size() - next > size_t(o.shards - 1 - shard)))) {
-        bytes += uint64_t(numel(base_specs[next].shape)) * dtype_size(o.dtype);
-        weight_map[base_specs[next].name] = file;
-        part.push_back(base_specs[next++]);
-      }
-      write_specs(dir / file, part, o.dtype, o, c, rank, progress);
-      say(cat(file, ": ", part.size(), " tensors"));
-    }
-    write_text(dir / "model.safetensors.index.json",
-               json{{"metadata", {{"total_size", total}}}, {"weight_map", weight_map}}.dump(2) + "\n");
-  }
+  synth::write_base_weights(dir, base_specs, o.dtype, o.seed, o.shards, progress);
 
   if (o.teacher_only) {
     say("teacher-only: no adapter/, no scheduler.safetensors");
@@ -300,9 +222,9 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
                            {"target_modules", synth_lora_targets()}, {"modules_to_save", {"interval_embedding"}},
                            {"bias", "none"}, {"lora_dropout", 0.0}};
     write_text(dir / "adapter" / "adapter_config.json", adapter_config.dump(2) + "\n");
-    write_specs(dir / "adapter" / "adapter_model.safetensors", adapter_specs, o.dtype, o, c, rank, progress);
+    synth::write_specs(dir / "adapter" / "adapter_model.safetensors", adapter_specs, o.dtype, o.seed, progress);
     say(cat("adapter/: LoRA rank ", rank, " on ", lora.size(), " projections + interval_embedding"));
-    write_specs(dir / "scheduler.safetensors", scheduler_specs, DType::F32, o, c, rank, progress);
+    synth::write_specs(dir / "scheduler.safetensors", scheduler_specs, DType::F32, o.seed, progress);
     say(cat("scheduler.safetensors: ", scheduler_specs.size(), " tensors"));
   }
 
@@ -312,8 +234,8 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
   // m and half-range h, min = m - h, max = m + h, in the engine's form (fastwam-release.md 4.3):
   // mean = (max + min) / 2, std = (max - min) / 2 - 1e-8 (every range here is >= 1, so no degenerate dim).
   auto group = [&](const std::string& name, size_t size) {
-    std::vector<double> mean = random_vector(o.seed, "stats." + name + ".mean", size, 0.0, 1.0);
-    std::vector<double> sd = random_vector(o.seed, "stats." + name + ".std", size, 1.0, 0.5);
+    std::vector<double> mean = synth::random_vector(o.seed, "stats." + name + ".mean", size, 0.0, 1.0);
+    std::vector<double> sd = synth::random_vector(o.seed, "stats." + name + ".std", size, 1.0, 0.5);
     if (min_max)
       for (size_t i = 0; i < size; ++i) {
         const double lo = mean[i] - sd[i], hi = mean[i] + sd[i];
@@ -325,9 +247,9 @@ void synthesize_export(const fs::path& dir, const SynthOptions& o, const std::fu
   // The gate baseline's frozen ECDFs: 256 uniform samples each over the range the metric mostly takes
   // (docs/export-format.md, stats.json), so a synthesized export can run the gate policy.
   constexpr size_t kGateSamples = 256;
-  stats["gate"] = {{"coordination", random_vector(o.seed, "stats.gate.coordination", kGateSamples, 0.75, 0.75)},
-                   {"visual", random_vector(o.seed, "stats.gate.visual", kGateSamples, 0.5, 0.5)},
-                   {"combined", random_vector(o.seed, "stats.gate.combined", kGateSamples, 0.5, 0.5)},
+  stats["gate"] = {{"coordination", synth::random_vector(o.seed, "stats.gate.coordination", kGateSamples, 0.75, 0.75)},
+                   {"visual", synth::random_vector(o.seed, "stats.gate.visual", kGateSamples, 0.5, 0.5)},
+                   {"combined", synth::random_vector(o.seed, "stats.gate.combined", kGateSamples, 0.5, 0.5)},
                    {"arms", task_gate_arms(o.task)}, {"max_budget", 10}, {"gamma", 1.6965}};
   write_text(dir / "stats.json", stats.dump(2) + "\n");
   say(cat("stats.json: ", min_max ? "min/max" : "z-score", " statistics for state and action, the gate's ECDF samples"));

@@ -1,5 +1,5 @@
 // `wam synth`: writes a complete, deterministic export with the real names and file formats
-// (docs/export-format.md) for a preset of the fastwam family. Weights come from a counter-based generator
+// (docs/export-format.md) for a preset of the fastwam or the motus family. Weights come from a counter-based generator
 // keyed by (seed, tensor name), so every tensor is reproducible on any machine and independent of file order.
 // Initialization keeps activations of order 1 through all layers (docs/synth.md).
 #pragma once
@@ -46,5 +46,13 @@ std::string synth_lora_targets();
 // Writes the export into `dir`, which must not exist or be empty. `progress` receives one line per step.
 void synthesize_export(const std::filesystem::path& dir, const SynthOptions& options,
                        const std::function<void(const std::string&)>& progress = {});
+
+// The motus family (importer/motus_synth.cpp; docs/synth.md): presets tiny, small and full (upstream's real
+// sizes), in RoboTwin's layout; a motus export is a teacher (no adapter, no scheduler) so far.
+std::vector<std::string> motus_synth_presets();
+ModelConfig motus_preset_config(const std::string& preset);
+// synthesize_export's motus branch, once the common options are checked.
+void synthesize_motus_export(const std::filesystem::path& dir, const SynthOptions& options,
+                             const std::function<void(const std::string&)>& progress);
 
 }  // namespace wam

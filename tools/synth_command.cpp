@@ -11,8 +11,9 @@ Command add_synth_command(CLI::App& app) {
   auto options = std::make_shared<SynthOptions>();
   auto out = std::make_shared<std::string>();
   auto dtype = std::make_shared<std::string>("f32");
-  cmd->add_option("--family", options->family, "model family")->default_val("fastwam");
-  cmd->add_option("--preset", options->preset, "tiny | small | base | full: widths and depths")->default_val("tiny");
+  cmd->add_option("--family", options->family, "model family: fastwam | motus")->default_val("fastwam");
+  cmd->add_option("--preset", options->preset, "tiny | small | base | full: widths and depths (motus: tiny | small | full)")
+      ->default_val("tiny");
   cmd->add_option("--task", options->task,
                   "robotwin | libero: the layout; robotwin 14-D actions and state at the preset's latent size, "
                   "libero 7-D actions, 8-D state, a 14 x 28 latent (98 video tokens), min/max stats")

@@ -43,6 +43,17 @@ void expect_same(const ModelConfig& a, const ModelConfig& b) {
   EXPECT_EQ(a.video.patch_size, b.video.patch_size);
   EXPECT_EQ(a.action.action_dim, b.action.action_dim);
   EXPECT_EQ(a.action.horizon, b.action.horizon);
+  EXPECT_EQ(a.action.num_registers, b.action.num_registers);
+  EXPECT_EQ(a.und.hidden_dim, b.und.hidden_dim);
+  EXPECT_EQ(a.und.ffn_dim, b.und.ffn_dim);
+  EXPECT_EQ(a.und.num_layers, b.und.num_layers);
+  EXPECT_EQ(a.und.eps, b.und.eps);
+  EXPECT_EQ(a.und.vlm_input_dim, b.und.vlm_input_dim);
+  EXPECT_EQ(a.und.vlm_projector_type, b.und.vlm_projector_type);
+  EXPECT_EQ(a.vlm_max_len, b.vlm_max_len);
+  EXPECT_EQ(a.num_video_frames, b.num_video_frames);
+  EXPECT_EQ(a.has_interval, b.has_interval);
+  EXPECT_EQ(a.has_scheduler, b.has_scheduler);
   EXPECT_EQ(a.text_len, b.text_len);
   EXPECT_EQ(a.proprio_dim, b.proprio_dim);
   EXPECT_EQ(a.prompt_template, b.prompt_template);
@@ -419,8 +430,7 @@ TEST_F(ConfigTest, RejectsWrongFormatVersionOrFamily) {
   EXPECT_REJECTED(j["format_version"] = 2, "format_version: this engine reads version 1, got 2");
   EXPECT_REJECTED(j["format_version"] = 0, "format_version: expected a positive integer, got 0");
   EXPECT_REJECTED(j["format_version"] = "1", R"(format_version: expected a positive integer, got "1")");
-  EXPECT_REJECTED(j["family"] = "wan",
-                  R"(family: expected "fastwam" (the only family built so far), got "wan")");
+  EXPECT_REJECTED(j["family"] = "wan", R"(family: expected "fastwam" or "motus", got "wan")");
 }
 
 TEST_F(ConfigTest, RejectsInvalidJson) {
@@ -609,6 +619,114 @@ TEST_F(ConfigTest, RejectsTilesThatDoNotCoverTheCanvasExactly) {
   json many = json::array();
   for (int i = 0; i < 17; ++i) many.push_back(base_["observation"]["canvas"]["cameras"][0]);
   EXPECT_CANVAS_REJECTED(c["cameras"] = many, "observation.canvas.cameras: expected an array of 1 to 16 cameras");
+}
+
+// --- the motus family ------------------------------------------------------------------------------------
+
+class MotusConfigTest : public ConfigTest {
+ protected:
+  MotusConfigTest() { base_ = json::parse(config_to_json(motus_preset_config("tiny"))); }
+};
+
+TEST_F(MotusConfigTest, EveryPresetRoundTrips) {
+  for (const std::string& preset : motus_synth_presets()) {
+    SCOPED_TRACE(preset);
+    const ModelConfig c = motus_preset_config(preset);
+    const ModelConfig parsed = parse_config(config_to_json(c));
+    expect_same(parsed, c);
+    EXPECT_FALSE(parsed.has_interval);
+    EXPECT_FALSE(parsed.has_scheduler);
+    EXPECT_EQ(json::parse(config_to_json(parsed)), json::parse(config_to_json(c)));
+  }
+}
+
+TEST_F(MotusConfigTest, FullIsUpstreamsRoboTwinModel) {
+  const ModelConfig c = parse_config(config_to_json(motus_preset_config("full")));
+  EXPECT_EQ(c.video.hidden_dim, 3072);
+  EXPECT_EQ(c.action.hidden_dim, 1024);
+  EXPECT_EQ(c.und.hidden_dim, 512);
+  EXPECT_EQ(c.action.num_heads * c.action.head_dim, 3072);  // the action expert attends in the video's head space
+  EXPECT_EQ(c.latent_frames() * c.video_tokens(), 360);
+  EXPECT_EQ(c.action_tokens(), 21);
+  EXPECT_EQ(c.text_len, 512);
+}
+
+TEST_F(MotusConfigTest, EveryFieldLandsInItsOwnMember) {
+  base_["action"] = {{"hidden_dim", 28}, {"ffn_dim", 56}, {"num_layers", 2}, {"freq_dim", 256}, {"eps", 3e-6},
+                     {"action_dim", 11}, {"horizon", 12}, {"num_registers", 5}};
+  base_["und"] = {{"hidden_dim", 20}, {"ffn_dim", 44}, {"num_layers", 2}, {"eps", 2e-5}, {"vlm_input_dim", 30},
+                  {"vlm_projector_type", "linear"}};
+  base_["context"] = {{"text_len", 17}, {"proprio_dim", 19}, {"vlm_max_len", 9}};
+  base_["observation"] = {{"latent_h", 8}, {"latent_w", 2}, {"num_video_frames", 12}};
+  const ModelConfig c = parse(base_);
+  EXPECT_EQ(c.family, "motus");
+  EXPECT_EQ(c.action.hidden_dim, 28);
+  EXPECT_EQ(c.action.ffn_dim, 56);
+  EXPECT_EQ(c.action.eps, 3e-6);
+  EXPECT_EQ(c.action.action_dim, 11);
+  EXPECT_EQ(c.action.horizon, 12);
+  EXPECT_EQ(c.action.num_registers, 5);
+  EXPECT_EQ(c.action.num_heads, c.video.num_heads);
+  EXPECT_EQ(c.action.head_dim, c.video.head_dim);
+  EXPECT_EQ(c.und.hidden_dim, 20);
+  EXPECT_EQ(c.und.ffn_dim, 44);
+  EXPECT_EQ(c.und.eps, 2e-5);
+  EXPECT_EQ(c.und.vlm_input_dim, 30);
+  EXPECT_EQ(c.und.vlm_projector_type, "linear");
+  EXPECT_EQ(c.text_len, 17);
+  EXPECT_EQ(c.proprio_dim, 19);
+  EXPECT_EQ(c.vlm_max_len, 9);
+  EXPECT_EQ(c.latent_h, 8);
+  EXPECT_EQ(c.latent_w, 2);
+  EXPECT_EQ(c.num_video_frames, 12);
+  EXPECT_EQ(c.latent_frames(), 4);
+}
+
+TEST_F(MotusConfigTest, RejectsWhatUpstreamCannotBe) {
+  EXPECT_REJECTED(j["action"]["num_layers"] = 3,
+                  "action.num_layers: must equal video.num_layers (2): the three experts share one attention per layer, got 3");
+  EXPECT_REJECTED(j["und"]["num_layers"] = 1, "und.num_layers: must equal video.num_layers (2)");
+  EXPECT_REJECTED(j["action"]["freq_dim"] = 16, "action.freq_dim: must be 256 (upstream's ActionExpert hard-codes it), got 16");
+  EXPECT_REJECTED(j["video"]["hidden_dim"] = 48, "video.hidden_dim: Wan's width is num_heads x head_dim = 32, got 48");
+  EXPECT_REJECTED(j["video"]["patch_size"] = json::array({1, 1, 2}), "video.patch_size: motus's token grid is [T, latent_h / 2, "
+                                                                      "latent_w / 2] (upstream's grid_sizes), so it must be [1, 2, 2], got [1,1,2]");
+  EXPECT_REJECTED(j["schedule"]["shift"] = 5.0, "schedule.shift: motus denoises on the linear schedule t_i = 1 - i/K (upstream's), so it must be 1, got 5");
+  EXPECT_REJECTED(j["observation"]["num_video_frames"] = 6, "observation.num_video_frames: expected a multiple of 4");
+  EXPECT_REJECTED(j["action"]["horizon"] = 12, "action.horizon: expected a multiple of observation.num_video_frames (8");
+  EXPECT_REJECTED(j["observation"]["latent_w"] = 5, "observation.latent_w: expected a positive even integer, got 5");
+  EXPECT_REJECTED(j["action"]["num_registers"] = 0, "action.num_registers: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["context"]["vlm_max_len"] = 0, "context.vlm_max_len: expected a positive integer, got 0");
+  EXPECT_REJECTED(j["context"].erase("vlm_max_len"), "context.vlm_max_len: missing");
+  EXPECT_REJECTED(j.erase("und"), "und: missing");
+}
+
+TEST_F(MotusConfigTest, RejectsBadProjectorTypes) {
+  for (const char* type : {"mlp0x_silu", "mlpx_silu", "mlp3x_gelu", "mlp129x_silu", "mlp03x_silu", "Linear", ""})
+    EXPECT_REJECTED(j["und"]["vlm_projector_type"] = type, "und.vlm_projector_type: expected \"linear\" or \"mlp<N>x_silu\" with N in 1..128");
+  for (const char* type : {"linear", "mlp1x_silu", "mlp3x_silu", "mlp128x_silu"}) {
+    base_["und"]["vlm_projector_type"] = type;
+    EXPECT_EQ(parse(base_).und.vlm_projector_type, type);
+  }
+  EXPECT_EQ(projector_layers("linear"), 1);
+  EXPECT_EQ(projector_layers("mlp3x_silu"), 3);
+  EXPECT_EQ(projector_layers("mlp12x_silu"), 12);
+  EXPECT_EQ(projector_layers("mlp3x_silu "), 0);
+}
+
+TEST_F(MotusConfigTest, FieldsOfTheOtherFamilyAreUnknown) {
+  // The action expert has no heads or text of its own (it attends in the video's head space, no cross-attention).
+  EXPECT_REJECTED(j["action"]["num_heads"] = 2, "action.num_heads: unknown field (expected one of: hidden_dim, ffn_dim, num_layers, "
+                                                "freq_dim, eps, action_dim, horizon, num_registers)");
+  EXPECT_REJECTED(j["action"]["text_dim"] = 24, "action.text_dim: unknown field");
+  EXPECT_REJECTED(j["observation"]["canvas"] = json::object(), "observation.canvas: unknown field");
+  EXPECT_REJECTED(j["context"]["prompt_template"] = "{task}", "context.prompt_template: unknown field");
+  // The AnyStep parts are not built for motus yet: refused, not ignored.
+  EXPECT_REJECTED(j["interval"] = json::object({{"gate", 0.5}}), "interval: not built for family motus yet (issue 22");
+  EXPECT_REJECTED(j["scheduler"] = json::object(), "scheduler: not built for family motus yet");
+  // A fastwam config has no und section.
+  json fastwam = json::parse(config_to_json(preset_config("tiny")));
+  fastwam["und"] = base_["und"];
+  EXPECT_THAT(error_of_text(fastwam.dump()), HasSubstr("config.json: und: unknown field"));
 }
 
 }  // namespace
