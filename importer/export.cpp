@@ -153,6 +153,88 @@ void load_adapter(Export& ex, const fs::path& dir, const AdapterTargets& targets
   }
 }
 
+// fastwam's base files: FastWAM or diffusers names, each parameter under one name only.
+void map_fastwam_names(Export& ex, const WeightStore& store, std::map<std::string, ProvidedTensor>& provided) {
+  std::map<std::string, std::string> source_name;
+  int renamed = 0;
+  for (const std::string& name : store.names()) {
+    const std::string canonical = fastwam_canonical_name(name);
+    const std::string file = store.file_of(name).string();
+    if (auto it = source_name.find(canonical); it != source_name.end())
+      fail(file, ": tensors '", it->second, "' and '", name, "' are the same parameter (", canonical, ") under two names");
+    source_name[canonical] = name;
+    renamed += canonical != name;
+    Tensor t = store.tensor(name);
+    check_float(t, name, file);
+    provided[canonical] = {t.shape(), file};
+    ex.weights[canonical] = t;
+  }
+  ex.weight_naming = renamed == 0 ? "fastwam" : "diffusers";
+}
+
+// motus's base files (importer/name_map.h motus_name): canonical names are taken; an alias stands for its
+// canonical tensor when the files lack that, and is otherwise left out once its dtype and shape are seen to be
+// the same; the VLM and the fork's unused embeddings are left out. Everything left out is in ex.ignored.
+void map_motus_names(Export& ex, const WeightStore& store, std::map<std::string, ProvidedTensor>& provided) {
+  auto ignore = [&](const std::string& rule, const std::string& name, const Tensor& t) {
+    auto it = std::find_if(ex.ignored.begin(), ex.ignored.end(), [&](const IgnoredTensors& g) { return g.rule == rule; });
+    if (it == ex.ignored.end()) it = ex.ignored.insert(ex.ignored.end(), IgnoredTensors{rule, 0, 0, name});
+    ++it->tensors;
+    it->elements += t.numel();
+  };
+  // Canonical names first, so that where both are in the files the alias is the one left out.
+  std::vector<std::string> names = store.names();
+  std::stable_partition(names.begin(), names.end(), [](const std::string& n) { return motus_name(n).kind == MotusName::Kind::weight; });
+  std::map<std::string, std::string> source_name;  // canonical name -> the files' name it was taken from
+  for (const std::string& name : names) {
+    const MotusName m = motus_name(name);
+    const std::string file = store.file_of(name).string();
+    const Tensor t = store.tensor(name);
+    if (m.kind == MotusName::Kind::ignored) {
+      ignore(m.rule, name, t);
+      continue;
+    }
+    if (auto it = source_name.find(m.canonical); it != source_name.end()) {
+      const Tensor& kept = ex.weights.at(m.canonical);
+      if (kept.shape() != t.shape() || kept.dtype() != t.dtype())
+        fail(file, ": tensor '", name, "' (", m.rule, ") repeats '", it->second, "' but is ", dtype_name(t.dtype()), " ",
+             shape_str(t.shape()), " where that is ", dtype_name(kept.dtype()), " ", shape_str(kept.shape()));
+      ignore(m.rule, name, t);
+      continue;
+    }
+    check_float(t, name, file);
+    source_name[m.canonical] = name;
+    provided[m.canonical] = {t.shape(), file};
+    ex.weights[m.canonical] = t;
+  }
+  ex.weight_naming = "motus";
+}
+
+// Each of motus's three experts must be there, with as many blocks as config.json says (a clearer error than the
+// tensor lists check_tensor_set would give for a missing expert or a layer count that does not match).
+void check_motus_experts(const ModelConfig& c, const std::map<std::string, ProvidedTensor>& provided, const std::string& files) {
+  for (const auto& [prefix, section] : motus_experts()) {
+    const int64_t layers = section == "video" ? c.video.num_layers : section == "action" ? c.action.num_layers : c.und.num_layers;
+    const std::string blocks = prefix + ".blocks.";
+    bool any = false;
+    int64_t last = -1;
+    for (auto it = provided.lower_bound(prefix + "."); it != provided.end() && it->first.compare(0, prefix.size() + 1, prefix + ".") == 0; ++it) {
+      any = true;
+      if (it->first.compare(0, blocks.size(), blocks) != 0) continue;
+      const std::string rest = it->first.substr(blocks.size());
+      const size_t dot = rest.find('.');
+      if (dot == 0 || dot == std::string::npos || rest.find_first_not_of("0123456789") < dot || dot > 4) continue;
+      last = std::max(last, int64_t(std::stoll(rest.substr(0, dot))));
+    }
+    if (!any)
+      fail(files, ": no tensor of the ", section, " expert (", prefix, ".*): a motus model needs its three experts, video, action and und");
+    if (last < 0) fail(files, ": the ", section, " expert has no block (", blocks, "*), but config.json's ", section, ".num_layers is ", layers);
+    if (last + 1 != layers)
+      fail(files, ": the ", section, " expert has blocks ", blocks, "0 to ", last, " (", last + 1, " layers), but config.json's ",
+           section, ".num_layers is ", layers);
+  }
+}
+
 }  // namespace
 
 std::vector<std::vector<int>> robotwin_gate_arms() { return {{0, 1, 2, 3, 4, 5}, {7, 8, 9, 10, 11, 12}}; }
@@ -203,6 +285,39 @@ NormStats parse_stats(const std::string& text, const std::string& label, int64_t
   });
 }
 
+NormStats parse_motus_stats(const std::string& text, const std::string& label, int64_t state_dim, int64_t action_dim) {
+  json root;
+  root = with_context(label, [&] { return parse_strict_json(text, "field"); });
+  return with_context(label, [&] {
+    if (!root.is_object()) fail("expected an object {\"normalization\": \"none\" | \"min_max\", ...}");
+    for (const auto& item : root.items())
+      if (item.key() != "normalization" && item.key() != "min" && item.key() != "max")
+        fail(item.key(), ": unknown field (expected normalization, min, max)");
+    if (!root.contains("normalization")) fail("normalization: missing (\"none\" or \"min_max\")");
+    const json& mode = root["normalization"];
+    NormStats s;
+    if (mode == "none") {
+      s.mode = Normalization::none;
+      for (const char* key : {"min", "max"})
+        if (root.contains(key)) fail(key, ": given with normalization \"none\"");
+      return s;
+    }
+    if (mode != "min_max") fail("normalization: expected \"none\" or \"min_max\", got ", mode.dump());
+    s.mode = Normalization::min_max;
+    if (state_dim != action_dim)
+      fail("normalization: one min / max serves state and action, so context.proprio_dim (", state_dim,
+           ") must equal action.action_dim (", action_dim, ")");
+    for (const char* key : {"min", "max"})
+      if (!root.contains(key)) fail(key, ": missing");
+    s.min = number_array(root["min"], "min", size_t(state_dim), false);
+    s.max = number_array(root["max"], "max", size_t(state_dim), false);
+    for (size_t i = 0; i < s.min.size(); ++i)
+      if (!(s.max[i] > s.min[i]))
+        fail("max[", i, "]: ", s.max[i], " is not above min[", i, "] = ", s.min[i], " (state_n = (state - min) / (max - min))");
+    return s;
+  });
+}
+
 void check_tensor_set(const std::map<std::string, Shape>& required, const std::map<std::string, ProvidedTensor>& provided,
                       const std::string& what) {
   std::vector<std::string> missing, misshapen, unused;
@@ -234,8 +349,12 @@ TensorMap Export::all_weights() const {
   return all;
 }
 
-ModelGraphs Export::student_graphs() const { return build_fastwam(config, FastWamOptions{lora, true}); }
-ModelGraphs Export::teacher_graphs() const { return build_fastwam(config, FastWamOptions{{}, false}); }
+ModelGraphs Export::student_graphs() const {
+  return config.family == "motus" ? build_motus(config) : build_fastwam(config, FastWamOptions{lora, true});
+}
+ModelGraphs Export::teacher_graphs() const {
+  return config.family == "motus" ? build_motus(config) : build_fastwam(config, FastWamOptions{{}, false});
+}
 
 Export load_export(const fs::path& dir) {
   if (!fs::is_directory(dir)) fail(dir.string(), ": not a directory");
@@ -256,24 +375,17 @@ Export load_export(const fs::path& dir) {
                           : (require_file(dir / "model.safetensors", "the base weights"), WeightStore::open_file(dir / "model.safetensors"));
   for (const auto& f : store.files()) ex.weight_files.push_back(f.path());
   std::map<std::string, ProvidedTensor> provided;
-  std::map<std::string, std::string> source_name;
-  int renamed = 0;
-  for (const std::string& name : store.names()) {
-    const std::string canonical = fastwam_canonical_name(name);
-    const std::string file = store.file_of(name).string();
-    if (auto it = source_name.find(canonical); it != source_name.end())
-      fail(file, ": tensors '", it->second, "' and '", name, "' are the same parameter (", canonical, ") under two names");
-    source_name[canonical] = name;
-    renamed += canonical != name;
-    Tensor t = store.tensor(name);
-    check_float(t, name, file);
-    provided[canonical] = {t.shape(), file};
-    ex.weights[canonical] = t;
+  const bool motus = c.family == "motus";
+  if (motus) {
+    map_motus_names(ex, store, provided);
+    check_motus_experts(c, provided, store.files().size() == 1 ? store.files()[0].path().string()
+                                                               : (dir / "model.safetensors.index.json").string());
+  } else {
+    map_fastwam_names(ex, store, provided);
   }
-  ex.weight_naming = renamed == 0 ? "fastwam" : "diffusers";
 
   // What the base graphs need; what the base files lack must come from the adapter's modules_to_save.
-  const ModelGraphs base = build_fastwam(c, FastWamOptions{{}, c.has_interval});
+  const ModelGraphs base = motus ? build_motus(c) : build_fastwam(c, FastWamOptions{{}, c.has_interval});
   const auto required = weights_of({&base.prologue, &base.step});
   AdapterTargets targets;
   for (const Graph* g : {&base.prologue, &base.step})
@@ -289,6 +401,9 @@ Export load_export(const fs::path& dir) {
     if (!provided.count(name)) targets.saved[name] = shape;
 
   // The LoRA adapter is optional (a plain teacher has none); a directory that is there must be complete.
+  if (motus && fs::exists(dir / "adapter"))
+    fail((dir / "adapter").string(), ": LoRA adapters are not built for family motus yet (issue 22: upstream's bare "
+         "lora_A / lora_B parameters and PEFT names)");
   if (fs::exists(dir / "adapter")) {
     require_file(dir / "adapter" / "adapter_model.safetensors", "the LoRA adapter");  // read_adapter names a missing config
     load_adapter(ex, dir, targets, provided);
@@ -315,7 +430,9 @@ Export load_export(const fs::path& dir) {
   }
 
   require_file(dir / "stats.json", "the normalization statistics");
-  ex.stats = parse_stats(read_text(dir / "stats.json"), (dir / "stats.json").string(), c.proprio_dim, c.action.action_dim);
+  const std::string stats_text = read_text(dir / "stats.json"), stats_label = (dir / "stats.json").string();
+  ex.stats = motus ? parse_motus_stats(stats_text, stats_label, c.proprio_dim, c.action.action_dim)
+                   : parse_stats(stats_text, stats_label, c.proprio_dim, c.action.action_dim);
   return ex;
 }
 

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "graph/builders/fastwam.h"
+#include "graph/builders/motus.h"
 #include "graph/model_config.h"
 #include "importer/lora.h"
 #include "importer/safetensors.h"
@@ -37,10 +38,24 @@ std::vector<std::vector<int>> robotwin_gate_arms();
 // Checks what the gate's formulas rely on; errors name the field path ("gate.arms[1][2]: ...").
 void check_gate_stats(const GateStats& gate, int64_t action_dim);
 
+// stats.json (docs/export-format.md). fastwam: z-score in the engine's form (mean, std); motus: none, or one
+// min / max for state and action.
+enum class Normalization { z_score, none, min_max };
+
 struct NormStats {
-  std::vector<double> state_mean, state_std, action_mean, action_std;
+  Normalization mode = Normalization::z_score;
+  std::vector<double> state_mean, state_std, action_mean, action_std;  // z_score
+  std::vector<double> min, max;                                        // min_max: [proprio_dim] each
   std::optional<GateStats> gate;  // absent in exports without a "gate" section: the gate policy cannot run
   bool has_gate() const { return gate.has_value(); }
+};
+
+// Tensors of the weight files that the model does not use, recognised by the family's name map and left out:
+// reported (wam inspect), never silently dropped. Motus: its modules' repeated handles on the experts, its VLM.
+struct IgnoredTensors {
+  std::string rule;
+  int64_t tensors = 0, elements = 0;
+  std::string example;  // the first such name
 };
 
 struct Export {
@@ -53,7 +68,8 @@ struct Export {
   TensorMap weights;          // every weight of the denoiser graphs, by canonical / engine name (borrowed views)
   TensorMap scheduler_weights;  // empty for a model without a scheduler
   std::vector<std::filesystem::path> weight_files;  // base files, for reporting
-  std::string weight_naming;  // "fastwam", or "diffusers" if any name needed mapping
+  std::string weight_naming;  // "fastwam", or "diffusers" if any name needed mapping; "motus"
+  std::vector<IgnoredTensors> ignored;  // by rule, in the order the rules first matched
 
   // The denoiser's and the scheduler's weights in one map (their names never collide: checked at load).
   TensorMap all_weights() const;
@@ -67,6 +83,9 @@ struct Export {
 Export load_export(const std::filesystem::path& dir);
 
 NormStats parse_stats(const std::string& json_text, const std::string& label, int64_t state_dim, int64_t action_dim);
+// motus's stats.json: {"normalization": "none"} or {"normalization": "min_max", "min": [P], "max": [P]}, one
+// min / max for state and action (so P = action_dim), max > min for every entry.
+NormStats parse_motus_stats(const std::string& json_text, const std::string& label, int64_t state_dim, int64_t action_dim);
 
 // Compares what a set of graphs needs with what files provide. Throws one error listing (up to 20 of each)
 // the missing, misshapen and unused tensors, with the file each one came from.

@@ -1,6 +1,8 @@
 #include "importer/name_map.h"
 
 #include <regex>
+
+#include "base/error.h"
 #include <utility>
 #include <vector>
 
@@ -46,6 +48,32 @@ const std::vector<Rule>& diffusers_rules() {
 }
 
 }  // namespace
+
+MotusName motus_name(const std::string& name) {
+  // Each module's handle on an expert, in the order Motus registers them (VideoModule, UndModule, ActionModule).
+  static const std::pair<const char*, const char*> kAliases[] = {
+      {"video_module.video_model.", "video_model."},
+      {"und_module.und_expert.", "und_expert."},
+      {"action_module.action_expert.", "action_expert."},
+      {"action_module.video_model.", "video_model."},
+  };
+  static const char* kVlm[] = {"vlm_model.", "und_module.vlm_model.", "action_module.vlm_model."};
+  auto starts = [&](const std::string& prefix) { return name.compare(0, prefix.size(), prefix) == 0; };
+  for (const auto& [alias, canonical] : kAliases)
+    if (starts(alias))
+      return {MotusName::Kind::alias, canonical + name.substr(std::string(alias).size()),
+              cat(alias, "* (a module's handle on ", canonical, "*: the same parameters)")};
+  for (const char* vlm : kVlm)
+    if (starts(vlm))
+      return {MotusName::Kind::ignored, "", cat(vlm, "* (the VLM, Qwen3-VL: not run by the engine, whose vlm_features input is its output)")};
+  for (const char* embedding : {"pipeline_chunk_embedding.weight", "pipeline_stage_embedding.weight"}) {
+    const std::string e = embedding;
+    if (name == e || (name.size() > e.size() && name.compare(name.size() - e.size() - 1, e.size() + 1, "." + e) == 0))
+      return {MotusName::Kind::ignored, "",
+              cat("*", e, " (the RoboTwin fork's extended-horizon embeddings: zero-initialized, used only by its opt-in pipeline mode)")};
+  }
+  return {MotusName::Kind::weight, name, ""};
+}
 
 std::string fastwam_canonical_name(const std::string& name) {
   for (const Rule& rule : diffusers_rules())

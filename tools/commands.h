@@ -3,6 +3,7 @@
 
 #include <CLI/CLI.hpp>
 #include <functional>
+#include <string>
 
 namespace wam {
 
@@ -11,6 +12,10 @@ struct Command {
   CLI::App* app;
   std::function<int()> run;
 };
+
+// A motus export is imported, validated and inspected, and its graphs are built (issue 22), but it is not yet compiled
+// into a bundle nor run: `wam convert` and `wam run` on one fail here, saying so, instead of deep in the runtime.
+void refuse_uncompiled_family(const std::string& export_dir);
 
 Command add_synth_command(CLI::App& app);
 Command add_inspect_command(CLI::App& app);

@@ -1,14 +1,25 @@
 #include <algorithm>
+#include <filesystem>
 #include <iostream>
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
+#include "importer/config.h"
 #include "importer/weight_check.h"
 #include "runtime/bundle.h"
 #include "tools/budget_list.h"
 #include "tools/commands.h"
 
 namespace wam {
+
+void refuse_uncompiled_family(const std::string& export_dir) {
+  const std::filesystem::path config = std::filesystem::path(export_dir) / "config.json";
+  if (!std::filesystem::is_regular_file(config)) return;  // the import names what is missing
+  const ModelConfig c = read_config(config);
+  if (c.family == "motus")
+    fail(export_dir, ": family motus: its import, wam inspect and graphs are built, but compiling it into a bundle and running it "
+         "(the two-modality runtime) are not yet (issue 22)");
+}
 
 Command add_convert_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("convert", "compile an export into one .wamb bundle");
@@ -27,6 +38,7 @@ Command add_convert_command(CLI::App& app) {
   cmd->add_flag("--check-weights", a->check_weights, "scan every weight (base, adapter, scheduler) for NaN / Inf first; fail naming them");
   cmd->add_flag("--json", a->json, "print the compiler's report as JSON");
   return {cmd, [a] {
+    refuse_uncompiled_family(a->export_dir);
     ConvertOptions o;
     if (a->dtype == "f32") o.dtype = DType::F32;
     else if (a->dtype == "bf16") o.dtype = DType::BF16;

@@ -23,8 +23,9 @@ bool starts_with(const std::string& s, const std::string& prefix) { return s.rfi
 std::string part_of(const std::string& name) {
   if (name.find(".lora_") != std::string::npos) return "lora";
   if (name.find("interval_embedding") != std::string::npos) return "interval_embedding";
-  if (starts_with(name, "mixtures.video.")) return "video";
-  if (starts_with(name, "mixtures.action.")) return "action";
+  if (starts_with(name, "mixtures.video.") || starts_with(name, "video_model.wan_model.")) return "video";
+  if (starts_with(name, "mixtures.action.") || starts_with(name, "action_expert.")) return "action";
+  if (starts_with(name, "und_expert.")) return "und";
   if (starts_with(name, "proprio_encoder.")) return "proprio_encoder";
   return "other";
 }
@@ -69,12 +70,16 @@ json inspect_export(const fs::path& dir) {
   const auto& ac = ex.adapter.config;
   json graph_sizes = {{"prologue", graph_json(graphs.prologue)}, {"step", graph_json(graphs.step)}};
   if (ex.config.has_scheduler) graph_sizes["scheduler"] = graph_json(graphs.scheduler);
+  json ignored = json::array();
+  for (const IgnoredTensors& g : ex.ignored)
+    ignored.push_back({{"rule", g.rule}, {"tensors", g.tensors}, {"parameters", g.elements}, {"example", g.example}});
   return {{"path", dir.string()},
           {"kind", "export"},
           {"family", ex.config.family},
           {"weight_files", files},
           {"weight_naming", ex.weight_naming},
           {"tensors", ex.weights.size() + ex.scheduler_weights.size()},
+          {"ignored", ignored},
           {"parameters", parameters},
           {"lora", {{"naming", ex.adapter.naming}, {"rank", ac.r}, {"alpha", ac.lora_alpha}, {"use_rslora", ac.use_rslora},
                     {"applied", ex.adapter.lora.size()}, {"expected", ex.lora_expected}}},
@@ -214,6 +219,12 @@ void print_text(const json& j) {
   for (const auto& [name, g] : j["graphs"].items())
     std::cout << " " << name << " " << g["nodes"] << " nodes / " << g["parameters"] << " parameters;";
   std::cout << "\n";
+  // What the weight files hold that the model does not use, by the rule that recognised it.
+  for (const json& g : j["ignored"])
+    std::cout << "  ignored: " << g["tensors"] << " tensors, " << g["parameters"] << " parameters: " << g["rule"].get<std::string>()
+              << " (e.g. " << g["example"].get<std::string>() << ")\n";
+  if (j["family"] == "motus")
+    std::cout << "  runtime: not built for motus yet (issue 22): wam convert and wam run refuse it\n";
   print_model(j);
 }
 

@@ -66,6 +66,7 @@ Command add_run_command(CLI::App& app) {
     if (bundle && (a->reference || a->teacher))
       fail(a->model, ": --reference and --teacher run the reference executor, which needs the export directory");
     if (!bundle && !fs::is_directory(a->model)) fail(a->model, ": no such bundle or export directory");
+    if (!bundle) refuse_uncompiled_family(a->model);
     std::optional<kernels::Isa> isa;
     if (!a->isa.empty()) {
       isa = kernels::isa_from_name(a->isa);

@@ -691,5 +691,200 @@ TEST_F(ExportTest, SynthRefusesAnUnknownTask) {
   EXPECT_EQ(synth_tasks(), (std::vector<std::string>{"robotwin", "libero"}));
 }
 
+// --- the motus family ------------------------------------------------------------------------------------
+
+class MotusExportTest : public ExportTest {
+ protected:
+  const fs::path& motus() {
+    if (motus_.empty()) {
+      SynthOptions o;
+      o.family = "motus";
+      motus_ = synth("motus", o);
+    }
+    return motus_;
+  }
+  fs::path motus_model() { return motus() / "model.safetensors"; }
+  std::string motus_error() { return load_error(motus()); }
+  fs::path motus_;
+};
+
+TEST_F(MotusExportTest, LoadsTheTinyExport) {
+  const Export ex = load_export(motus());
+  EXPECT_EQ(ex.config.family, "motus");
+  EXPECT_EQ(ex.weight_naming, "motus");
+  EXPECT_TRUE(ex.ignored.empty());
+  EXPECT_TRUE(ex.config.teacher_only());
+  EXPECT_TRUE(ex.scheduler_weights.empty());
+  const ModelGraphs g = ex.student_graphs();
+  EXPECT_EQ(keys_of(ex.weights), weight_names({&g.prologue, &g.step}));
+  for (const char* prefix : {"video_model.wan_model.", "action_expert.", "und_expert."})
+    EXPECT_TRUE(std::any_of(ex.weights.begin(), ex.weights.end(), [&](const auto& w) { return w.first.rfind(prefix, 0) == 0; })) << prefix;
+  EXPECT_EQ(ex.stats.mode, Normalization::min_max);
+  ASSERT_EQ(ex.stats.min.size(), 14u);
+  for (size_t i = 0; i < 14; ++i) EXPECT_LT(ex.stats.min[i], ex.stats.max[i]);
+}
+
+// Motus's state_dict() as upstream saves it: every expert again under its modules' handles, the VLM (with a
+// non-float buffer), and the fork's pipeline embeddings. The model is the same; what was left out is reported.
+TEST_F(MotusExportTest, UpstreamsAliasesAndVlmAreRecognisedAndReported) {
+  const Export before = load_export(motus());
+  int64_t aliased = 0, elements = 0;
+  rewrite(motus_model(), [&](Tensors& t) {
+    const Tensors canonical = t;
+    for (const auto& [name, tensor] : canonical) {
+      if (name.rfind("video_model.", 0) == 0) {
+        t.emplace_back("video_module." + name, tensor);
+        t.emplace_back("action_module." + name, tensor);
+        aliased += 2, elements += 2 * tensor.numel();
+      } else if (name.rfind("action_expert.", 0) == 0) {
+        t.emplace_back("action_module." + name, tensor);
+        ++aliased, elements += tensor.numel();
+      } else {
+        t.emplace_back("und_module." + name, tensor);
+        ++aliased, elements += tensor.numel();
+      }
+    }
+    t.emplace_back("vlm_model.model.language_model.layers.0.mlp.up_proj.weight", Tensor::zeros(DType::BF16, {6, 4}));
+    t.emplace_back("und_module.vlm_model.model.language_model.embed_tokens.weight", Tensor::zeros(DType::BF16, {10, 4}));
+    t.emplace_back("vlm_model.model.visual.rotary_pos_ids", Tensor::zeros(DType::I64, {3}));
+    t.emplace_back("pipeline_chunk_embedding.weight", Tensor::zeros(DType::F32, {3, 24}));
+  });
+  const Export ex = load_export(motus());
+  expect_same_tensors(ex.weights, before.weights);
+  std::map<std::string, std::pair<int64_t, int64_t>> by_kind;  // "alias" / "vlm" / "pipeline" -> tensors, elements
+  for (const IgnoredTensors& g : ex.ignored) {
+    const std::string kind = g.rule.find("handle") != std::string::npos ? "alias" : g.rule.find("VLM") != std::string::npos ? "vlm" : "pipeline";
+    by_kind[kind].first += g.tensors, by_kind[kind].second += g.elements;
+    EXPECT_FALSE(g.example.empty());
+  }
+  EXPECT_EQ(by_kind["alias"], std::make_pair(aliased, elements));
+  EXPECT_EQ(by_kind["vlm"], std::make_pair(int64_t(3), int64_t(24 + 40 + 3)));
+  EXPECT_EQ(by_kind["pipeline"], std::make_pair(int64_t(1), int64_t(72)));
+  EXPECT_EQ(ex.ignored.size(), 4u + 2u + 1u);  // one group per rule that matched: four handles, two VLM prefixes, one embedding
+}
+
+// A checkpoint with the experts under their modules' handles alone imports as the same model.
+TEST_F(MotusExportTest, AnAliasStandsForAnExpertTheFilesLack) {
+  const Export before = load_export(motus());
+  rewrite(motus_model(), [&](Tensors& t) {
+    for (auto& [name, tensor] : t)
+      name = name.rfind("video_model.", 0) == 0 ? "video_module." + name
+           : name.rfind("und_expert.", 0) == 0 ? "und_module." + name : name;
+  });
+  const Export ex = load_export(motus());
+  expect_same_tensors(ex.weights, before.weights);
+  EXPECT_TRUE(ex.ignored.empty());
+}
+
+TEST_F(MotusExportTest, AnAliasThatDiffersFromItsTensorIsRejected) {
+  rewrite(motus_model(), [&](Tensors& t) {
+    t.emplace_back("action_module.action_expert.registers", Tensor::zeros(DType::F32, {1, 3, 24}));
+  });
+  EXPECT_THAT(motus_error(), AllOf(HasSubstr("tensor 'action_module.action_expert.registers'"), HasSubstr("repeats 'action_expert.registers'"),
+                                   HasSubstr("but is F32 [1, 3, 24] where that is F32 [1, 2, 24]")));
+}
+
+TEST_F(MotusExportTest, AMissingExpertIsNamed) {
+  rewrite(motus_model(), [&](Tensors& t) { std::erase_if(t, [](const auto& x) { return x.first.rfind("und_expert.", 0) == 0; }); });
+  EXPECT_THAT(motus_error(), AllOf(HasSubstr("model.safetensors: no tensor of the und expert (und_expert.*): a motus model needs "
+                                             "its three experts, video, action and und")));
+}
+
+TEST_F(MotusExportTest, LayerCountsThatDoNotMatchAreNamed) {
+  // More blocks in the file than the config says.
+  rewrite(motus_model(), [&](Tensors& t) {
+    const Tensors all = t;
+    for (const auto& [name, tensor] : all)
+      if (name.rfind("action_expert.blocks.1.", 0) == 0) t.emplace_back("action_expert.blocks.2." + name.substr(23), tensor);
+  });
+  EXPECT_THAT(motus_error(), HasSubstr("the action expert has blocks action_expert.blocks.0 to 2 (3 layers), but config.json's "
+                                       "action.num_layers is 2"));
+  // Fewer: a config of three layers over a two-layer checkpoint.
+  rewrite(motus_model(), [&](Tensors& t) { std::erase_if(t, [](const auto& x) { return x.first.rfind("action_expert.blocks.2.", 0) == 0; }); });
+  json config = json::parse(read_bytes(motus() / "config.json"));
+  for (const char* e : {"video", "action", "und"}) config[e]["num_layers"] = 3;
+  write_text(motus() / "config.json", config.dump());
+  EXPECT_THAT(motus_error(), HasSubstr("the video expert has blocks video_model.wan_model.blocks.0 to 1 (2 layers), but config.json's "
+                                       "video.num_layers is 3"));
+  // And a config whose experts disagree never gets that far.
+  config["und"]["num_layers"] = 2;
+  write_text(motus() / "config.json", config.dump());
+  EXPECT_THAT(motus_error(), HasSubstr("und.num_layers: must equal video.num_layers (3)"));
+}
+
+TEST_F(MotusExportTest, MissingMisshapenAndUnknownTensorsAreListed) {
+  rewrite(motus_model(), [&](Tensors& t) {
+    drop(t, "und_expert.blocks.1.wan_und_o.weight");
+    find(t, "action_expert.blocks.0.wan_action_qkv") = Tensor::zeros(DType::F32, {3, 2, 24, 8});
+    t.emplace_back("mystery.weight", Tensor::zeros(DType::F32, {2}));
+  });
+  EXPECT_THAT(motus_error(), AllOf(HasSubstr("missing (1):\n    und_expert.blocks.1.wan_und_o.weight [16, 32]"),
+                                   HasSubstr("action_expert.blocks.0.wan_action_qkv in "), HasSubstr("[3, 2, 24, 8], expected [3, 2, 24, 16]"),
+                                   HasSubstr("unused (1):\n    mystery.weight [2]")));
+}
+
+TEST_F(MotusExportTest, AnAdapterIsRefusedForNow) {
+  fs::create_directories(motus() / "adapter");
+  EXPECT_THAT(motus_error(), HasSubstr("adapter: LoRA adapters are not built for family motus yet (issue 22"));
+}
+
+TEST_F(MotusExportTest, SynthIsDeterministicAndRefusesWhatMotusHasNot) {
+  SynthOptions o;
+  o.family = "motus";
+  const fs::path a = synth("a", o), b = synth("b", o);
+  EXPECT_EQ(tree_of(a), tree_of(b));
+  o.seed = 1;
+  EXPECT_NE(tree_of(synth("c", o))["model.safetensors"], tree_of(a)["model.safetensors"]);
+  o.seed = 0;
+  o.preset = "base";
+  EXPECT_TRUE(testing::throws_with([&] { synth("d", o); }, {"unknown motus preset 'base' (expected tiny, small or full)"}));
+  o.preset = "tiny";
+  o.task = "libero";
+  EXPECT_TRUE(testing::throws_with([&] { synth("e", o); }, {"--task: motus's presets have RoboTwin's layout only"}));
+  o.task = "robotwin";
+  o.lora_rank = 4;
+  EXPECT_TRUE(testing::throws_with([&] { synth("f", o); }, {"--lora-rank: a motus export has no adapter yet"}));
+  // Shards and bf16 import as the same model.
+  o.lora_rank = -1;
+  o.shards = 3;
+  expect_same_tensors(load_export(synth("g", o)).weights, load_export(a).weights);
+  o.shards = 1;
+  o.dtype = DType::BF16;
+  const Export bf16 = load_export(synth("h", o));
+  EXPECT_EQ(bf16.weights.at("und_expert.blocks.0.wan_und_qkv").dtype(), DType::BF16);
+}
+
+// stats.json for motus: none, or one min / max for state and action.
+TEST(MotusStats, ParsesBothModes) {
+  EXPECT_EQ(parse_motus_stats(R"({"normalization": "none"})", "stats.json", 3, 2).mode, Normalization::none);
+  const NormStats s = parse_motus_stats(R"({"normalization": "min_max", "min": [-1, 0, 2], "max": [1, 0.5, 3]})", "stats.json", 3, 3);
+  EXPECT_EQ(s.mode, Normalization::min_max);
+  EXPECT_EQ(s.min, (std::vector<double>{-1, 0, 2}));
+  EXPECT_EQ(s.max, (std::vector<double>{1, 0.5, 3}));
+}
+
+TEST(MotusStats, RejectsWhatIsNotOneOfThem) {
+  auto error = [](const std::string& text, int64_t p = 3, int64_t a = 3) {
+    try {
+      parse_motus_stats(text, "stats.json", p, a);
+    } catch (const Error& e) {
+      return std::string(e.what());
+    }
+    return std::string("accepted");
+  };
+  EXPECT_EQ(error(R"({"normalization": "z_score"})"), R"(stats.json: normalization: expected "none" or "min_max", got "z_score")");
+  EXPECT_EQ(error(R"({})"), R"(stats.json: normalization: missing ("none" or "min_max"))");
+  EXPECT_EQ(error(R"({"normalization": "none", "min": [0, 0, 0]})"), R"(stats.json: min: given with normalization "none")");
+  EXPECT_EQ(error(R"({"normalization": "min_max", "max": [1, 1, 1]})"), "stats.json: min: missing");
+  EXPECT_EQ(error(R"({"normalization": "min_max", "min": [0, 0], "max": [1, 1, 1]})"), "stats.json: min: expected 3 numbers, got 2");
+  EXPECT_EQ(error(R"({"normalization": "min_max", "min": [0, 1, 0], "max": [1, 1, 1]})"),
+            "stats.json: max[1]: 1 is not above min[1] = 1 (state_n = (state - min) / (max - min))");
+  EXPECT_EQ(error(R"({"normalization": "min_max", "min": [0, 0, 0], "max": [1, 1, 1]})", 3, 2),
+            "stats.json: normalization: one min / max serves state and action, so context.proprio_dim (3) must equal "
+            "action.action_dim (2)");
+  EXPECT_EQ(error(R"({"normalization": "none", "state": {}})"), "stats.json: state: unknown field (expected normalization, min, max)");
+  EXPECT_EQ(error(R"([])"), R"(stats.json: expected an object {"normalization": "none" | "min_max", ...})");
+}
+
 }  // namespace
 }  // namespace wam

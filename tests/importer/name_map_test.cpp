@@ -138,5 +138,51 @@ TEST(NameMapTest, CanonicalNamesOfATinyExportAreUnchanged) {
   EXPECT_GT(modules, 100u);
 }
 
+// --- motus ---------------------------------------------------------------------------------------------
+
+TEST(MotusNames, CanonicalNamesAreWeights) {
+  for (const char* name : {"video_model.wan_model.blocks.3.self_attn.q.weight", "action_expert.blocks.0.wan_action_qkv",
+                           "und_expert.vlm_adapter.4.bias", "action_expert.input_encoder.pos_embedding"}) {
+    const MotusName m = motus_name(name);
+    EXPECT_EQ(m.kind, MotusName::Kind::weight) << name;
+    EXPECT_EQ(m.canonical, name);
+    EXPECT_EQ(m.rule, "");
+  }
+  // An unknown name is a weight too: the export's checks then list it as unused (never silently dropped).
+  EXPECT_EQ(motus_name("mystery.weight").kind, MotusName::Kind::weight);
+}
+
+TEST(MotusNames, ModuleHandlesAreAliasesOfTheExperts) {
+  const std::pair<const char*, const char*> cases[] = {
+      {"video_module.video_model.wan_model.head.head.bias", "video_model.wan_model.head.head.bias"},
+      {"action_module.video_model.wan_model.blocks.1.norm3.weight", "video_model.wan_model.blocks.1.norm3.weight"},
+      {"action_module.action_expert.registers", "action_expert.registers"},
+      {"und_module.und_expert.blocks.2.wan_und_qkv", "und_expert.blocks.2.wan_und_qkv"},
+  };
+  for (const auto& [name, canonical] : cases) {
+    const MotusName m = motus_name(name);
+    EXPECT_EQ(m.kind, MotusName::Kind::alias) << name;
+    EXPECT_EQ(m.canonical, canonical);
+    EXPECT_THAT(m.rule, ::testing::HasSubstr("a module's handle on"));
+  }
+}
+
+TEST(MotusNames, TheVlmAndTheForksEmbeddingsAreIgnored) {
+  for (const char* name : {"vlm_model.model.language_model.layers.0.mlp.up_proj.weight", "und_module.vlm_model.lm_head.weight",
+                           "action_module.vlm_model.visual.patch_embed.proj.weight"}) {
+    const MotusName m = motus_name(name);
+    EXPECT_EQ(m.kind, MotusName::Kind::ignored) << name;
+    EXPECT_THAT(m.rule, ::testing::HasSubstr("the VLM, Qwen3-VL"));
+  }
+  for (const char* name : {"pipeline_chunk_embedding.weight", "action_expert.pipeline_stage_embedding.weight"}) {
+    const MotusName m = motus_name(name);
+    EXPECT_EQ(m.kind, MotusName::Kind::ignored) << name;
+    EXPECT_THAT(m.rule, ::testing::HasSubstr("extended-horizon embeddings"));
+  }
+  // Near misses stay weights.
+  for (const char* name : {"my_vlm_model.weight", "action_expert.pipeline_chunk_embedding.bias", "xpipeline_stage_embedding.weight"})
+    EXPECT_EQ(motus_name(name).kind, MotusName::Kind::weight) << name;
+}
+
 }  // namespace
 }  // namespace wam

@@ -279,6 +279,54 @@ TEST_F(Cli, SynthLiberoTaskInspectsConvertsAndRuns) {
   ASSERT_EQ(g.code, 0) << g;
 }
 
+// A motus export: synthesized, inspected (per-expert parameters, what upstream's aliases and VLM weights would add is
+// reported, not silently dropped), and refused by convert and run, which say what is not built yet.
+TEST_F(Cli, MotusExportsAreInspectedButNotYetRun) {
+  const fs::path dir = tmp / "motus";
+  const Result r = wam({"synth", "--family", "motus", "--preset", "tiny", "-o", dir.string()});
+  ASSERT_EQ(r.code, 0) << r;
+  EXPECT_NE(r.out.find("wrote motus preset tiny"), std::string::npos) << r;
+  // Upstream's state dict repeats the experts and holds the VLM: add one of each.
+  const fs::path weights = dir / "model.safetensors";
+  {
+    const SafetensorsFile file = SafetensorsFile::open(weights);
+    std::vector<std::pair<std::string, Tensor>> tensors;
+    for (const auto& e : file.entries()) tensors.emplace_back(e.name, file.tensor(e.name));
+    tensors.emplace_back("action_module.action_expert.registers", file.tensor("action_expert.registers"));
+    tensors.emplace_back("vlm_model.lm_head.weight", Tensor::zeros(DType::BF16, {4, 3}));
+    write_safetensors(weights.string() + ".new", tensors);
+  }
+  fs::rename(weights.string() + ".new", weights);
+  const Result inspect = wam({"inspect", dir.string(), "--json"});
+  ASSERT_EQ(inspect.code, 0) << inspect;
+  const json j = json::parse(inspect.out);
+  EXPECT_EQ(j["family"], "motus");
+  EXPECT_EQ(j["weight_naming"], "motus");
+  for (const char* part : {"video", "action", "und"}) EXPECT_GT(j["parameters"][part].get<int64_t>(), 0) << part;
+  EXPECT_EQ(j["model"]["teacher_only"], true);
+  ASSERT_EQ(j["ignored"].size(), 2u);
+  EXPECT_EQ(j["ignored"][0]["tensors"], 1);
+  EXPECT_EQ(j["ignored"][0]["example"], "action_module.action_expert.registers");
+  EXPECT_EQ(j["ignored"][1]["parameters"], 12);
+  const Result text = wam({"inspect", dir.string()});
+  ASSERT_EQ(text.code, 0) << text;
+  for (const char* part : {"motus export", "ignored: 1 tensors, 12 parameters: vlm_model.* (the VLM, Qwen3-VL",
+                           "runtime: not built for motus yet (issue 22)"})
+    EXPECT_NE(text.out.find(part), std::string::npos) << part << "\n" << text;
+  const Result graph = wam({"inspect", dir.string(), "--graph", "step"});
+  ASSERT_EQ(graph.code, 0) << graph;
+  EXPECT_NE(graph.out.find("video_model.wan_model.blocks.1.self_attn:attention"), std::string::npos);
+  for (const std::vector<std::string>& args : {std::vector<std::string>{"convert", dir.string(), "-o", (tmp / "m.wamb").string()},
+                                               std::vector<std::string>{"run", dir.string(), "-o", (tmp / "out.safetensors").string()}}) {
+    const Result refused = wam(args);
+    EXPECT_EQ(refused.code, 1) << refused;
+    EXPECT_NE(refused.err.find("family motus: its import, wam inspect and graphs are built, but compiling it into a bundle and "
+                               "running it (the two-modality runtime) are not yet (issue 22)"),
+              std::string::npos)
+        << refused;
+  }
+}
+
 TEST_F(Cli, RunRejectsBadPolicies) {
   const std::string out = (tmp / "out.safetensors").string();
   EXPECT_TRUE(fails_with({"run", model().string(), "--policy", "fixed:11", "-o", out}, {"fixed:11", "budget 11", "not one this model can run"}));
