@@ -33,6 +33,12 @@ wam_test(graph_test
   SOURCES graph/ir_test.cpp graph/derived_weights_test.cpp graph/dump_test.cpp graph/builders/fastwam_test.cpp
   LIBS wam_importer)
 
+# The motus family (issue 22): its graphs against the PyTorch goldens, on the reference executor before and after
+# compilation and as plans on every ISA.
+wam_test(motus_test
+  SOURCES graph/builders/motus_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+
 wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
 
 wam_test(graph_passes_test
@@ -76,9 +82,10 @@ add_test(NAME goldens_reproducible
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 
 # The Motus references (issue 22): tests/reference/upstream_motus.py, restated from upstream's modules, against
-# tests/reference/motus_reference.py, written from docs/motus.md, on random tiny models.
+# tests/reference/motus_reference.py, written from docs/motus.md, on random tiny models and `wam synth --family motus`
+# exports.
 add_test(NAME motus_reference_self_check
-  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/upstream_motus.py --self-check)
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/upstream_motus.py --self-check --wam $<TARGET_FILE:wam>)
 set_tests_properties(motus_reference_self_check PROPERTIES TIMEOUT 300)
 
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout

@@ -5,7 +5,8 @@ Usage: check_goldens.py WAM_BINARY GOLDEN_DIR
 
 For each committed golden file it synthesizes the export the file names in its metadata (`export`,
 `export_seed`, and `export_task`, robotwin when absent) with WAM_BINARY, reruns make_goldens.py with the same input seed (for the gate golden, format
-`anystep-gate-golden`: reruns gate_reference.py with its seed), and compares: the same tensor
+`anystep-gate-golden`: reruns gate_reference.py with its seed; for the motus goldens, format `anystep-motus-goldens`:
+`wam synth --family motus` and make_motus_goldens.py), and compares: the same tensor
 names, dtypes, shapes and metadata, and values equal within 1e-7 + 1e-6 |b| (float64 PyTorch may differ in the
 last bits between BLAS builds and CPUs; anything larger means the goldens are stale: run scripts/make-goldens).
 Metadata values that are JSON are compared as JSON, their non-integer numbers (such as gate_cases' raw metrics,
@@ -70,6 +71,12 @@ def main():
             fresh_path = os.path.join(tmp, name)
             if meta.get("format") == "anystep-gate-golden":  # the gate metrics: numpy only, no export
                 subprocess.run([sys.executable, os.path.join(here, "gate_reference.py"), fresh_path,
+                                "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
+            elif meta.get("format") == "anystep-motus-goldens":  # the motus family (make_motus_goldens.py)
+                export = os.path.join(tmp, "export")
+                subprocess.run([wam, "synth", "--family", "motus", "--preset", meta["export"], "--seed", meta["export_seed"],
+                                "-o", export], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                subprocess.run([sys.executable, os.path.join(here, "make_motus_goldens.py"), export, fresh_path,
                                 "--seed", meta["seed"]], check=True, stdout=subprocess.DEVNULL)
             else:
                 export = os.path.join(tmp, "export")

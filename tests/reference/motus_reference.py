@@ -228,16 +228,18 @@ class MotusReference:
 
     # ---- the loop (docs/motus.md "The teacher's loop")
 
-    def rollout(self, cond_latent, video_noise, action_noise, k, state_n, text, vlm_features, und_mask=None):
+    def rollout(self, cond_latent, video_noise, action_noise, k, state_n, text, vlm_features, und_mask=None,
+                evaluate_at=float):
         """K Euler steps x -= (t_i - t_{i+1}) u(x, t_i) at t_i = 1 - i/K from (video_noise with frame 0 := cond,
-        action_noise), frame 0 := cond after every update. -> (video latent, action latent)."""
+        action_noise), frame 0 := cond after every update. -> (video latent, action latent). `evaluate_at(t_i)` is
+        the time u is evaluated at (the engine's: t_i rounded to its float32 input); the steps are exact."""
         cond = _t(cond_latent)
         video = _t(video_noise).clone()
         video[:, :1] = cond
         action = _t(action_noise).clone()
         for i in range(k):
             t, r = 1.0 - i / k, 1.0 - (i + 1) / k
-            out = self.u(video, action, t, state_n, text, vlm_features, und_mask)
+            out = self.u(video, action, evaluate_at(t), state_n, text, vlm_features, und_mask)
             video = video - (t - r) * out["video_velocity"]
             action = action - (t - r) * out["action_velocity"]
             video[:, :1] = cond

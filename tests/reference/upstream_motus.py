@@ -248,17 +248,24 @@ class StateActionEncoder(nn.Module):
         return encoded + self.pos_embedding[:, :encoded.shape[1], :]
 
 
+def add_head_space_block(module, stream, dim, ffn_dim, eps, wan_dim, wan_num_heads):
+    """What ActionExpertBlock and UndExpertBlock declare alike, under `wan_<stream>_*` names: their norms, the einsum
+    q/k/v into the video's head space [3, N, dim, d], the bias-free `o` back, the q/k RMSNorms over the whole head
+    space, the FFN."""
+    d = wan_dim // wan_num_heads
+    module.norm1 = WanLayerNorm(dim, eps=eps)
+    module.norm2 = WanLayerNorm(dim, eps=eps)
+    setattr(module, f"wan_{stream}_qkv", nn.Parameter(torch.randn(3, wan_num_heads, dim, d) / (dim * d) ** 0.5))
+    setattr(module, f"wan_{stream}_o", nn.Linear(wan_dim, dim, bias=False))
+    setattr(module, f"wan_{stream}_norm_q", WanRMSNorm(wan_dim, eps=eps))
+    setattr(module, f"wan_{stream}_norm_k", WanRMSNorm(wan_dim, eps=eps))
+    module.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.GELU(approximate="tanh"), nn.Linear(ffn_dim, dim))
+
+
 class ActionExpertBlock(nn.Module):
     def __init__(self, dim, ffn_dim, eps, wan_dim, wan_num_heads):
         super().__init__()
-        d = wan_dim // wan_num_heads
-        self.norm1 = WanLayerNorm(dim, eps=eps)
-        self.norm2 = WanLayerNorm(dim, eps=eps)
-        self.wan_action_qkv = nn.Parameter(torch.randn(3, wan_num_heads, dim, d) / (dim * d) ** 0.5)
-        self.wan_action_o = nn.Linear(wan_dim, dim, bias=False)
-        self.wan_action_norm_q = WanRMSNorm(wan_dim, eps=eps)
-        self.wan_action_norm_k = WanRMSNorm(wan_dim, eps=eps)
-        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.GELU(approximate="tanh"), nn.Linear(ffn_dim, dim))
+        add_head_space_block(self, "action", dim, ffn_dim, eps, wan_dim, wan_num_heads)
         self.modulation = nn.Parameter(torch.randn(1, 6, dim) / dim ** 0.5)
 
 
@@ -291,14 +298,7 @@ class ActionExpert(nn.Module):
 class UndExpertBlock(nn.Module):
     def __init__(self, dim, ffn_dim, eps, wan_dim, wan_num_heads):
         super().__init__()
-        d = wan_dim // wan_num_heads
-        self.norm1 = WanLayerNorm(dim, eps=eps)
-        self.norm2 = WanLayerNorm(dim, eps=eps)
-        self.wan_und_qkv = nn.Parameter(torch.randn(3, wan_num_heads, dim, d) / (dim * d) ** 0.5)
-        self.wan_und_o = nn.Linear(wan_dim, dim, bias=False)
-        self.wan_und_norm_q = WanRMSNorm(wan_dim, eps=eps)
-        self.wan_und_norm_k = WanRMSNorm(wan_dim, eps=eps)
-        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.GELU(approximate="tanh"), nn.Linear(ffn_dim, dim))
+        add_head_space_block(self, "und", dim, ffn_dim, eps, wan_dim, wan_num_heads)
 
 
 class UndExpert(nn.Module):
