@@ -232,7 +232,19 @@ size_t interval_at(const CompiledModel& m, double t) {
 TEST_P(MotusGolden, CompiledGraphsOnTheReferenceExecutorEqualPyTorch) {
   const Compiled c = compile(*ex_);
   EXPECT_GT(c.model.report.at("layout.weights"), 0);   // the einsum q/k/v as derived weights
-  EXPECT_GT(c.model.report.at("hoisted.nodes"), 0);    // the cross-attention K/V, layer 0's und q/k/v
+  EXPECT_GT(c.model.report.at("hoisted.nodes"), 0);
+  // What depends on the call alone reaches the step as an input: every layer's cross-attention K/V and layer 0's und
+  // q/k/v (its und tokens are the prologue's); layer 1's und keys depend on the step (they saw video and action keys).
+  auto role_in_step = [&](const std::string& name) {
+    const Graph& step = c.model.steps.front();
+    return step.find(name) < 0 ? std::string("absent") : std::string(role_name(step.value(step.find(name)).role));
+  };
+  const int64_t last = ex_->config.video.num_layers - 1;
+  EXPECT_EQ(role_in_step(cat("video_model.wan_model.blocks.", last, ".cross_attn.norm_k:out")), "input");
+  EXPECT_EQ(role_in_step(cat("video_model.wan_model.blocks.", last, ".cross_attn.v:out")), "input");
+  EXPECT_EQ(role_in_step("und_expert.blocks.0.wan_und_norm_k:out"), "input");
+  EXPECT_EQ(role_in_step("und_expert.blocks.0.wan_und_qkv:v:out"), "input");
+  EXPECT_EQ(role_in_step("und_expert.blocks.1.wan_und_norm_k:out"), "activation");
   for (const auto& [prefix, t, features] : cases()) {
     TensorMap avail = context(features);
     avail = with(avail, run_reference(c.model.instruction, c.weights, avail));
