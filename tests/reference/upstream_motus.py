@@ -530,51 +530,44 @@ def compare(up, ref, inputs, cases=(1.0, 0.6, 0.25), budgets=(1, 2, 4)):
     return out
 
 
-def self_check(wam=None, workdir=None, tol=1e-12):
+def self_check(tally, wam=None, workdir=None, tol=1e-12):
     """This file against motus_reference.py: on random upstream-initialized models at the TINY size (seeds 0, 1,
     the und stream at full and at a shorter length), and with `wam` on `wam synth --family motus` exports (tiny
-    and small), whose pos_embedding must also be upstream's sincos table. -> (failures, lines)."""
+    and small), whose pos_embedding must also be upstream's sincos table. One tally (tally.py) line per check."""
     import motus_reference as mr
-    fails, lines = 0, []
 
-    def report(label, diffs, limit):
-        nonlocal fails
-        worst = max(d for _, d in diffs)
-        ok = worst <= limit
-        fails += not ok
-        lines.append(f"{'ok  ' if ok else 'FAIL'} {label}: max |upstream - reference| {worst:.1e} "
-                     f"({len(diffs)} comparisons; worst {max(diffs, key=lambda x: x[1])[0]})")
+    def report(label, diffs):
+        worst = max(diffs, key=lambda x: x[1])
+        tally.check(worst[1] <= tol, f"{label}: max |upstream - reference| {worst[1]:.1e} ({len(diffs)} comparisons; "
+                                     f"worst {worst[0]})")
 
     for seed in (0, 1):
         up = random_model(TINY, seed)
         tensors = {k: v.detach().numpy() for k, v in up.state_dict().items()}
         ref = mr.MotusReference.from_tensors(TINY, tensors)
         for lu in (TINY["context"]["vlm_max_len"], 3):
-            report(f"random tiny model, seed {seed}, L_u {lu}", compare(up, ref, random_inputs(TINY, 10 + seed, lu)), tol)
-    if wam:
-        import subprocess
-        for preset in ("tiny", "small"):
-            ex = os.path.join(workdir, f"motus-{preset}")
-            if not os.path.exists(os.path.join(ex, "config.json")):
-                subprocess.run([wam, "synth", "--family", "motus", "--preset", preset, "-o", ex], check=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            ref = mr.MotusReference(ex)
-            up = UpstreamMotus(ref.config).load(ref.tensors)
-            table = get_1d_sincos_pos_embed_from_grid(ref.config["action"]["hidden_dim"],
-                                                      np.arange(ref.tensors["action_expert.input_encoder.pos_embedding"].shape[1]))
-            dpos = float((torch.as_tensor(ref.tensors["action_expert.input_encoder.pos_embedding"][0]).double()
-                          - table.double()).abs().max())
-            ok = dpos == 0.0
-            fails += not ok
-            lines.append(f"{'ok  ' if ok else 'FAIL'} wam synth {preset}: pos_embedding = upstream's float32 sincos "
-                         f"table (max diff {dpos:.1e})")
-            report(f"wam synth {preset}", compare(up, ref, random_inputs(ref.config, 20, 3), budgets=(1, 2)), tol)
-    return fails, lines
+            report(f"random tiny model, seed {seed}, L_u {lu}", compare(up, ref, random_inputs(TINY, 10 + seed, lu)))
+    if not wam:
+        return
+    import subprocess
+    for preset in ("tiny", "small"):
+        ex = os.path.join(workdir, f"motus-{preset}")
+        if not os.path.exists(os.path.join(ex, "config.json")):
+            subprocess.run([wam, "synth", "--family", "motus", "--preset", preset, "-o", ex], check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        ref = mr.MotusReference(ex)
+        up = UpstreamMotus(ref.config).load(ref.tensors)
+        pos = ref.tensors["action_expert.input_encoder.pos_embedding"]
+        table = get_1d_sincos_pos_embed_from_grid(ref.config["action"]["hidden_dim"], np.arange(pos.shape[1]))
+        dpos = float((torch.as_tensor(pos[0]).double() - table.double()).abs().max())
+        tally.check(dpos == 0.0, f"wam synth {preset}: pos_embedding = upstream's float32 sincos table (max diff {dpos:.1e})")
+        report(f"wam synth {preset}", compare(up, ref, random_inputs(ref.config, 20, 3), budgets=(1, 2)))
 
 
 def main(argv):
     import argparse
     import tempfile
+    from tally import Tally
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--self-check", action="store_true", help="cross-check with motus_reference.py")
     ap.add_argument("--wam", help="also on `WAM synth --family motus` exports")
@@ -582,12 +575,11 @@ def main(argv):
     if not args.self_check:
         ap.print_help()
         return 2
+    tally = Tally()
     with tempfile.TemporaryDirectory() as tmp:
-        fails, lines = self_check(args.wam, tmp)
-    print("\n".join(lines))
-    print(f"{len(lines) - fails} passed, {fails} failed")
-    return 1 if fails else 0
-
+        self_check(tally, args.wam, tmp)
+    print(f"{tally.passed} passed, {tally.failed} failed")
+    return 1 if tally.failed else 0
 
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
