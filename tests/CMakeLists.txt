@@ -33,10 +33,16 @@ wam_test(graph_test
   SOURCES graph/ir_test.cpp graph/derived_weights_test.cpp graph/dump_test.cpp graph/builders/fastwam_test.cpp
   LIBS wam_importer)
 
+# The motus family (issue 22): its graphs against the PyTorch goldens, on the reference executor before and after
+# compilation and as plans on every ISA.
+wam_test(motus_test
+  SOURCES graph/builders/motus_test.cpp
+  LIBS wam_runtime nlohmann_json::nlohmann_json)
+
 wam_test(thread_pool_test SOURCES engine/thread_pool_test.cpp LIBS wam_engine)
 
 wam_test(graph_passes_test
-  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/instruction_split_test.cpp graph/passes/fusion_test.cpp graph/pipeline_test.cpp
+  SOURCES graph/passes/lora_fusion_test.cpp graph/passes/constant_folding_test.cpp graph/passes/hoisting_test.cpp graph/passes/instruction_split_test.cpp graph/passes/fusion_test.cpp graph/passes/weight_layout_test.cpp graph/pipeline_test.cpp
   LIBS wam_runtime)
 
 wam_test(memory_plan_test SOURCES graph/passes/memory_plan_test.cpp LIBS wam_graph)
@@ -74,6 +80,13 @@ target_compile_definitions(tools_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
 add_test(NAME goldens_reproducible
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/check_goldens.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR}/tests/reference/goldens)
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
+
+# The Motus references (issue 22): tests/reference/upstream_motus.py, restated from upstream's modules, against
+# tests/reference/motus_reference.py, written from docs/motus.md, on random tiny models and `wam synth --family motus`
+# exports.
+add_test(NAME motus_reference_self_check
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/upstream_motus.py --self-check --wam $<TARGET_FILE:wam>)
+set_tests_properties(motus_reference_self_check PROPERTIES TIMEOUT 300)
 
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
 # (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and
