@@ -94,6 +94,11 @@ std::vector<std::pair<std::string, Tensor>> CallOutputs::tensors() const {
   return out;
 }
 
+bool is_run_output(const std::string& name) {
+  static const std::vector<std::string> outputs = {"action", "action_normalized", "preview", "risk", "benefit", "budget", "evaluations", "canvas"};
+  return std::find(outputs.begin(), outputs.end(), name) != outputs.end();
+}
+
 Inputs input_views(const CallInputs& in) {
   Inputs v;
   v.noise = {in.noise.data_as<float>(), size_t(in.noise.numel())};

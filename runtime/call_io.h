@@ -35,6 +35,11 @@ struct CallOutputs {
   std::vector<std::pair<std::string, Tensor>> tensors() const;
 };
 
+// Whether `name` is one of the tensors a `wam run` output file holds beside the call's inputs (action,
+// action_normalized, preview, risk, benefit, budget, evaluations, canvas): what reading such a file back as
+// inputs passes over (docs/run-io.md).
+bool is_run_output(const std::string& name);
+
 // Views of `inputs` for a policy call (the tensors must outlive the views).
 Inputs input_views(const CallInputs& inputs);
 

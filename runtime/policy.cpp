@@ -55,6 +55,19 @@ BudgetChoice select_budget(const float* risk, const float* benefit, const std::v
   return {budgets[size_t(best)], true};
 }
 
+void preview_state(const float* noise, const float* u_preview, size_t n, float* x0_hat) {
+  for (size_t j = 0; j < n; ++j) x0_hat[j] = noise[j] - u_preview[j];
+}
+
+void recycle_preview(double t1, const float* noise, const float* x0_hat, size_t n, float* x) {
+  for (size_t j = 0; j < n; ++j) x[j] = float(t1 * double(noise[j]) + (1.0 - t1) * double(x0_hat[j]));
+}
+
+void flow_map_update(double t, double r, const float* u, size_t n, float* x) {
+  const double dt = t - r;
+  for (size_t j = 0; j < n; ++j) x[j] = float(double(x[j]) - dt * double(u[j]));
+}
+
 std::vector<Thresholds> modality_thresholds(const ModelConfig& config) {
   std::vector<Thresholds> out;
   for (const std::string& m : config.scheduler.modalities) {

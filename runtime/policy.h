@@ -22,6 +22,15 @@ struct BudgetChoice {
 BudgetChoice select_budget(const float* risk, const float* benefit, const std::vector<int>& budgets,
                            const std::vector<Thresholds>& thresholds, const bool* allowed = nullptr);
 
+// The arithmetic of the deployment path (paper Sec. 4.3), shared by the policy call (runtime/policy_runner.h)
+// and the offline labels (runtime/labels.h), so that both walk exactly the same states. `n` values each.
+// The preview x0_hat = x_1 - u(x_1, 1, 0).
+void preview_state(const float* noise, const float* u_preview, size_t n, float* x0_hat);
+// Preview recycling: x_{t1} = t1 x_1 + (1 - t1) x0_hat.
+void recycle_preview(double t1, const float* noise, const float* x0_hat, size_t n, float* x);
+// The flow-map update x_r = x_t - (t - r) u(x_t, t, r) (eq:flow_map), in place (a teacher's Euler step).
+void flow_map_update(double t, double r, const float* u, size_t n, float* x);
+
 // The thresholds of `config` in the order of config.scheduler.modalities (throws wam::Error if one is missing).
 std::vector<Thresholds> modality_thresholds(const ModelConfig& config);
 

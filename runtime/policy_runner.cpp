@@ -162,16 +162,15 @@ void PolicyRunner::run(const Inputs& in, Outputs& out, const RunOptions& options
   // The preview u(x_1, 1, 0) and x0_hat = x_1 - u_pre (Sec. 4.3); its hidden state feeds the scheduler.
   const float* noise = in.noise.data();
   evaluate(noise, 1.0, 0.0, hidden_.data(), out);
-  for (size_t j = 0; j < preview_.size(); ++j) preview_[j] = noise[j] - u_[j];
+  preview_state(noise, u_.data(), preview_.size(), preview_.data());
 
   const int budget = choose(in, out, o, ms_since(start));
   out.budget = budget;
   out.deadline_lowered = budget < out.requested_budget;
   const std::vector<double>& sigma = schedule(budget)->sigma;
-  auto update = [&](int i) {  // the flow-map update x_r = x_t - (t - r) u(x_t, t, r) over (sigma_i, sigma_{i+1}) (eq:flow_map)
+  auto update = [&](int i) {  // the flow-map update over (sigma_i, sigma_{i+1})
     evaluate(x_.data(), sigma[size_t(i)], sigma[size_t(i) + 1], nullptr, out);
-    const double dt = sigma[size_t(i)] - sigma[size_t(i) + 1];
-    for (size_t j = 0; j < x_.size(); ++j) x_[j] = float(double(x_[j]) - dt * double(u_[j]));
+    flow_map_update(sigma[size_t(i)], sigma[size_t(i) + 1], u_.data(), x_.size(), x_.data());
   };
   if (budget == 1) {
     x_ = preview_;  // K* = 1 (and the gate's N = 1) returns the preview
@@ -180,7 +179,7 @@ void PolicyRunner::run(const Inputs& in, Outputs& out, const RunOptions& options
     for (int i = 0; i < budget; ++i) update(i);
   } else {
     // Preview recycling (Sec. 4.3): x_{t1} = t1 x_1 + (1 - t1) x0_hat, then the remaining K - 1 updates.
-    for (size_t j = 0; j < x_.size(); ++j) x_[j] = float(sigma[1] * double(noise[j]) + (1.0 - sigma[1]) * double(preview_[j]));
+    recycle_preview(sigma[1], noise, preview_.data(), x_.size(), x_.data());
     for (int i = 1; i < budget; ++i) update(i);
   }
 

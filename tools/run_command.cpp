@@ -2,7 +2,6 @@
 #include <iostream>
 #include <map>
 #include <optional>
-#include <set>
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
@@ -88,9 +87,8 @@ Command add_run_command(CLI::App& app) {
       // A previous run's output file holds its inputs and its outputs; docs/run-io.md promises that
       // `--inputs OUT.safetensors` reproduces the run, so the outputs are skipped (they were rejected as
       // unknown inputs before). Any other unknown name is still an error (complete_inputs).
-      const std::set<std::string> outputs = {"action", "action_normalized", "preview", "risk", "benefit", "budget", "evaluations", "canvas"};
       for (const auto& e : file.entries()) {
-        if (outputs.count(e.name)) continue;
+        if (is_run_output(e.name)) continue;
         if (auto it = given_by.find(e.name); it != given_by.end())
           fail(path, ": tensor '", e.name, "' is also in ", it->second, " (--inputs files must not overlap)");
         given[e.name] = file.tensor(e.name);

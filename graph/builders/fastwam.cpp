@@ -112,23 +112,38 @@ void build_step(Graph& g, const ModelConfig& c, const FastWamOptions& o) {
   g.add_output("velocity", b.linear(kAction + ".head", x, ac.action_dim));
 }
 
-void build_scheduler(Graph& g, const ModelConfig& c) {
-  const LoraMap no_lora;
-  Builder b(g, no_lora);
-  const SchedulerConfig& s = c.scheduler;
+// The scheduler's inputs (the preview's `hidden` and `velocity`, the normalized state, the text and its mask)
+// summarized into one feature per group, in fastwam_feature_groups' order (docs/fastwam.md). The scheduler
+// graph and the features graph (what the offline labels record, runtime/labels.h) are both built on this.
+std::vector<ValueId> scheduler_features(Builder& b, const ModelConfig& c) {
+  Graph& g = b.graph();
   const ActionConfig& ac = c.action;
   const ValueId hidden = g.add_input("action_hidden", DType::F32, {ac.horizon, ac.hidden_dim});
   const ValueId velocity = g.add_input("action_velocity", DType::F32, {ac.horizon, ac.action_dim});
   const ValueId state = g.add_input("state", DType::F32, {c.proprio_dim});
   const ValueId text = g.add_input("text", DType::F32, {c.text_len, ac.text_dim});
   const ValueId text_mask = g.add_input("text_mask", DType::U8, {c.text_len});
-
   auto summary = [&](const std::string& name, ValueId x) {  // [mean over tokens ; RMS over tokens]
     const Attrs axis0 = Attrs().set("axis", 0);
     return b.op(Op::Concat, name, {b.op(Op::ReduceMean, name + ":mean", {x}, axis0), b.op(Op::ReduceRms, name + ":rms", {x}, axis0)}, axis0);
   };
-  const ValueId features[4] = {summary("features.action_hidden", hidden), summary("features.action_velocity", velocity),
-                               state, b.op(Op::MaskedMean, "features.instruction", {text, text_mask})};
+  return {summary("features.action_hidden", hidden), summary("features.action_velocity", velocity), state,
+          b.op(Op::MaskedMean, "features.instruction", {text, text_mask})};
+}
+
+void build_features(Graph& g, const ModelConfig& c) {
+  const LoraMap no_lora;
+  Builder b(g, no_lora);
+  const std::vector<ValueId> features = scheduler_features(b, c);
+  const auto groups = fastwam_feature_groups(c);
+  for (size_t i = 0; i < groups.size(); ++i) g.add_output("features." + groups[i].first, features[i]);
+}
+
+void build_scheduler(Graph& g, const ModelConfig& c) {
+  const LoraMap no_lora;
+  Builder b(g, no_lora);
+  const SchedulerConfig& s = c.scheduler;
+  const std::vector<ValueId> features = scheduler_features(b, c);
 
   const auto groups = fastwam_feature_groups(c);
   const ValueId group_embedding = g.add_weight("group_embedding", {int64_t(groups.size()), s.width});
@@ -181,12 +196,15 @@ std::vector<std::pair<std::string, int64_t>> fastwam_feature_groups(const ModelC
           {"instruction", c.action.text_dim}};
 }
 
+std::vector<std::string> fastwam_modalities() { return {"action"}; }
+
 ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options) {
   if (config.family != "fastwam") fail("build_fastwam: family is '", config.family, "'");
   ModelGraphs graphs;
   build_prologue(graphs.prologue, config, options.lora);
   build_step(graphs.step, config, options);
   if (config.has_scheduler) build_scheduler(graphs.scheduler, config);  // else it stays empty
+  build_features(graphs.features, config);
   graphs.instruction_inputs = {"text"};  // the T5 embeddings; the mask reaches only the attentions
   return graphs;
 }

@@ -19,6 +19,10 @@ struct ModelGraphs {
   Graph prologue{"prologue"};
   Graph step{"step"};
   Graph scheduler{"scheduler"};  // empty (no nodes) for a config without a scheduler
+  // The scheduler's input features alone: the scheduler graph's inputs in, `features.<group>` out (one per
+  // feature group), built from the same ops as the scheduler graph's front. Every config has it (the offline
+  // labels record the features of models that have no scheduler yet); it reads no weights.
+  Graph features{"features"};
   // The prologue inputs that stay the same through an episode (the instruction): what depends on them alone
   // is computed once per instruction (graph/passes/instruction_split.h).
   std::vector<std::string> instruction_inputs;
@@ -31,5 +35,9 @@ ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& optio
 
 // The scheduler's feature groups for fastwam, in token order (docs/fastwam.md), with their widths.
 std::vector<std::pair<std::string, int64_t>> fastwam_feature_groups(const ModelConfig& config);
+
+// The modalities fastwam denoises at inference, in the scheduler's order: its actions alone (FastWAM does not
+// denoise future video at inference), whose valid coordinates are the whole [horizon, action_dim] chunk.
+std::vector<std::string> fastwam_modalities();
 
 }  // namespace wam

@@ -152,6 +152,29 @@ TEST_F(FastWamTiny, SchedulerInterface) {
   EXPECT_EQ(groups[3].first, "instruction");
 }
 
+TEST_F(FastWamTiny, FeaturesGraphHasTheSchedulersInputsAndOneOutputPerGroup) {
+  const ModelGraphs g = build_fastwam(c, {});
+  const Graph& f = g.features;
+  EXPECT_EQ(input_names(f), input_names(g.scheduler));
+  for (ValueId id : f.inputs()) expect_input(f, f.value(id).name, f.value(id).dtype, g.scheduler.value(g.scheduler.find(f.value(id).name)).shape);
+  std::set<std::string> expected;
+  for (const auto& [group, dim] : fastwam_feature_groups(c)) {
+    expected.insert("features." + group);
+    expect_output(f, "features." + group, {dim});
+  }
+  EXPECT_EQ(output_names(f), expected);
+  EXPECT_TRUE(f.weights().empty());  // nothing of the scheduler's network
+}
+
+TEST_F(FastWamTiny, FeaturesGraphWithoutAScheduler) {
+  ModelConfig teacher = c;
+  teacher.has_scheduler = false;
+  teacher.has_interval = false;
+  const ModelGraphs g = build_fastwam(teacher, {});
+  EXPECT_TRUE(g.scheduler.nodes().empty());
+  EXPECT_EQ(output_names(g.features).size(), fastwam_feature_groups(teacher).size());
+}
+
 TEST_F(FastWamTiny, LoraAddsExactlyTheSidePath) {
   const std::string q = "mixtures.action.blocks.1.self_attn.q";
   const ModelGraphs plain = build_fastwam(c, {});
