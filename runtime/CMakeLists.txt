@@ -4,9 +4,12 @@ target_link_libraries(wam_runtime PUBLIC wam_importer wam_engine PRIVATE wam_ope
 # Pillow-exact resampling (runtime/pil_resize.h): every double operation rounded as written, never fused (FMA).
 set_source_files_properties(pil_resize.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 
-# The text cache (runtime/text_cache.h) in a library of its own: it hashes prompts with OpenSSL's libcrypto, and
-# wam_runtime is static, so even a PRIVATE dependency of it would reach the link line of every embedder of the
-# installed package (cmake/install.cmake installs wam_runtime and what it links). The wam tool links this.
+# SHA-256 (runtime/sha256.h) in a library of its own: it is OpenSSL's libcrypto, and wam_runtime is static, so
+# even a PRIVATE dependency of it would reach the link line of every embedder of the installed package
+# (cmake/install.cmake installs wam_runtime and what it links). The text cache links it; so does the wam tool,
+# through it.
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+add_library(wam_sha256 STATIC sha256.cpp)
+target_link_libraries(wam_sha256 PUBLIC wam_base PRIVATE OpenSSL::Crypto)
 add_library(wam_text_cache STATIC text_cache.cpp)
-target_link_libraries(wam_text_cache PUBLIC wam_importer PRIVATE OpenSSL::Crypto)
+target_link_libraries(wam_text_cache PUBLIC wam_importer wam_sha256)

@@ -1,7 +1,5 @@
 #include "runtime/text_cache.h"
 
-#include <openssl/evp.h>
-
 #include <cmath>
 #include <set>
 
@@ -27,17 +25,6 @@ std::string shown(const std::string& s) {
 }
 
 }  // namespace
-
-std::string sha256_hex(std::string_view bytes) {
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int size = 0;
-  if (EVP_Digest(bytes.data(), bytes.size(), digest, &size, EVP_sha256(), nullptr) != 1 || size != 32)
-    fail("sha256: OpenSSL's EVP_Digest failed");
-  static const char* hex = "0123456789abcdef";
-  std::string out;
-  for (unsigned int i = 0; i < size; ++i) out += hex[digest[i] >> 4], out += hex[digest[i] & 15];
-  return out;
-}
 
 std::string text_cache_entry_name(const std::string& prompt, int64_t text_len) {
   return cat(sha256_hex(prompt), ".t5_len", text_len, ".", kTextEncoderId, ".safetensors");

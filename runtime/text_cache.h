@@ -17,9 +17,8 @@
 // contexts): the embeddings with the pad rows zeroed, as F32 (an exact upcast), and an all-ones mask, because
 // upstream attends to the zeroed rows too (their keys carry text_embedding's biases).
 //
-// Kept out of wam_runtime, in its own library wam_text_cache: sha256 comes from OpenSSL's libcrypto, and a
-// dependency of a static library reaches every program that links it, so the installed embedding package
-// (which is wam_runtime and what it links) does not need libcrypto.
+// Kept out of wam_runtime, in its own library wam_text_cache: it hashes prompts with runtime/sha256.h
+// (OpenSSL's libcrypto), which the installed embedding package does not need.
 #pragma once
 
 #include <cstdint>
@@ -29,11 +28,9 @@
 
 #include "base/tensor.h"
 #include "graph/model_config.h"
+#include "runtime/sha256.h"
 
 namespace wam {
-
-// The lowercase hex SHA-256 of `bytes` (OpenSSL's libcrypto).
-std::string sha256_hex(std::string_view bytes);
 
 // The text encoder every entry is of: upstream names its cache files by the model it loads the encoder from,
 // Wan-AI/Wan2.2-TI2V-5B (its umt5-xxl), reduced to lowercase letters and digits.

@@ -45,6 +45,8 @@ wam_test(runtime_test
   SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp runtime/instruction_cache_test.cpp
   LIBS wam_runtime)
 
+wam_test(sha256_test SOURCES runtime/sha256_test.cpp LIBS wam_sha256)
+
 # The text cache (runtime/text_cache.h) and the prompt template (importer/prompt_template.h).
 wam_test(text_cache_test
   SOURCES runtime/text_cache_test.cpp

@@ -1,6 +1,5 @@
 // The text cache (runtime/text_cache.h) and the prompt template (importer/prompt_template.h): formatting with
-// Python's str.format rules, SHA-256 against published vectors, entry names as upstream names its cache files,
-// and every refusal of a bad entry.
+// Python's str.format rules, entry names as upstream names its cache files, and every refusal of a bad entry.
 #include "runtime/text_cache.h"
 
 #include <gtest/gtest.h>
@@ -22,21 +21,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using testing::throws_with;
-
-// FIPS 180-2 appendix B and the NIST examples, plus a UTF-8 string and the upstream prompt of one instruction
-// (hashlib.sha256(s.encode("utf-8")).hexdigest(), computed outside this project).
-TEST(Sha256, KnownVectors) {
-  EXPECT_EQ(sha256_hex(""), "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
-  EXPECT_EQ(sha256_hex("abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
-  EXPECT_EQ(sha256_hex("abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq"),
-            "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1");
-  EXPECT_EQ(sha256_hex(std::string(1000000, 'a')), "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
-  EXPECT_EQ(sha256_hex("gr\xc3\xbcner W\xc3\xbcrfel \xe2\x86\x92 Korb"),  // "grüner Würfel → Korb"
-            "bd175b8f4b09ddd1f1e07b48f4243ca526f8dc300a198b8ddd25a66a4601e3df");
-  EXPECT_EQ(sha256_hex("A video recorded from a robot's point of view executing the following instruction: put the red "
-                       "block in the basket"),
-            "0fe47dedbe7415e1a8c348441824555f22ceef8ea915d5e360c2f19adb76df61");
-}
 
 TEST(PromptTemplate, FormatsAsPythonsStrFormat) {
   EXPECT_EQ(format_prompt(kFastWamPromptTemplate, "pick up the cup"),
