@@ -6,10 +6,15 @@ set_source_files_properties(pil_resize.cpp PROPERTIES COMPILE_OPTIONS -ffp-contr
 
 # SHA-256 (runtime/sha256.h) in a library of its own: it is OpenSSL's libcrypto, and wam_runtime is static, so
 # even a PRIVATE dependency of it would reach the link line of every embedder of the installed package
-# (cmake/install.cmake installs wam_runtime and what it links). The text cache links it; so does the wam tool,
-# through it.
+# (cmake/install.cmake installs wam_runtime and what it links). The text cache and the labels link it; so
+# does the wam tool, through them.
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 add_library(wam_sha256 STATIC sha256.cpp)
 target_link_libraries(wam_sha256 PUBLIC wam_base PRIVATE OpenSSL::Crypto)
 add_library(wam_text_cache STATIC text_cache.cpp)
 target_link_libraries(wam_text_cache PUBLIC wam_importer wam_sha256)
+
+# The scheduler's offline labels (runtime/labels.h, runtime/label_file.h) and their calibration: tools, not
+# part of the embedding package.
+add_library(wam_labels STATIC labels.cpp label_file.cpp calibrate.cpp)
+target_link_libraries(wam_labels PUBLIC wam_runtime wam_sha256 PRIVATE nlohmann_json::nlohmann_json)

@@ -47,6 +47,19 @@ wam_test(runtime_test
 
 wam_test(sha256_test SOURCES runtime/sha256_test.cpp LIBS wam_sha256)
 
+# The scheduler's offline labels, their files and the thresholds from them (runtime/labels.h, label_file.h,
+# calibrate.h).
+wam_test(labels_test
+  SOURCES runtime/labels_test.cpp runtime/label_file_test.cpp runtime/calibrate_test.cpp
+  LIBS wam_labels nlohmann_json::nlohmann_json)
+
+# `wam label`, `wam label merge` and `wam calibrate` end to end: the real binary.
+wam_test(label_cli_test
+  SOURCES tools/label_test.cpp
+  LIBS wam_labels nlohmann_json::nlohmann_json)
+add_dependencies(label_cli_test wam)
+target_compile_definitions(label_cli_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
 # The text cache (runtime/text_cache.h) and the prompt template (importer/prompt_template.h).
 wam_test(text_cache_test
   SOURCES runtime/text_cache_test.cpp

@@ -19,5 +19,7 @@ Command add_convert_command(CLI::App& app);
 Command add_bench_command(CLI::App& app);
 Command add_canvas_command(CLI::App& app);
 Command add_encode_command(CLI::App& app);
+Command add_label_command(CLI::App& app);
+Command add_calibrate_command(CLI::App& app);
 
 }  // namespace wam

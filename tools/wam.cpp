@@ -9,7 +9,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   const wam::Command commands[] = {wam::add_synth_command(app), wam::add_inspect_command(app), wam::add_convert_command(app),
                                      wam::add_run_command(app), wam::add_bench_command(app),
-                                     wam::add_canvas_command(app), wam::add_encode_command(app)};
+                                     wam::add_canvas_command(app), wam::add_encode_command(app),
+                                     wam::add_label_command(app), wam::add_calibrate_command(app)};
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -33,22 +33,6 @@ std::set<std::string> entries(const fs::path& dir) {
   return names;
 }
 
-// `wam ARGS...` in the background, stderr to `err`.
-pid_t spawn(const std::vector<std::string>& args, const fs::path& err) {
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    const int null = ::open("/dev/null", O_RDWR);
-    const int log = ::open(err.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    ::dup2(null, 0), ::dup2(null, 1), ::dup2(log, 2);
-    std::vector<char*> argv = {const_cast<char*>(WAM_CLI)};
-    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    ::execv(WAM_CLI, argv.data());
-    ::_exit(127);
-  }
-  return pid;
-}
-
 // Whether process `pid` holds open a file being written in `dir`: an O_TMPFILE file shows as "DIR/#N (deleted)".
 bool writing_in(pid_t pid, const fs::path& dir) {
   std::error_code ec;
@@ -103,7 +87,7 @@ class InterruptedConvert : public ::testing::Test {
   ::testing::AssertionResult interrupt(int sig, Ready ready) {
     for (int attempt = 0; attempt < 5; ++attempt) {
       const fs::path err = tmp / "stderr.txt";
-      const pid_t pid = spawn({"convert", small().string(), "-o", bundle().string(), "--force"}, err);
+      const pid_t pid = testing::spawn_wam({"convert", small().string(), "-o", bundle().string(), "--force"}, err);
       int status = 0;
       bool sent = false;
       const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(5);

@@ -1,8 +1,11 @@
 // Runs the real `wam` binary (WAM_CLI) with its exit code, stdout and stderr captured, for the tests that
-// drive it end to end (cli_test, check_weights_test, interrupted_convert_test).
+// drive it end to end (cli_test, check_weights_test, interrupted_convert_test, label_test); or in the
+// background, to be killed part way.
 #pragma once
 
+#include <fcntl.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <cstdlib>
 #include <filesystem>
@@ -48,6 +51,22 @@ inline WamResult run_wam(const std::vector<std::string>& args, const std::filesy
   r.out = read_text_file(out);
   r.err = read_text_file(err);
   return r;
+}
+
+// `wam ARGS...` in the background, stdin and stdout /dev/null, stderr to `err`; returns its pid.
+inline pid_t spawn_wam(const std::vector<std::string>& args, const std::filesystem::path& err) {
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const int null = ::open("/dev/null", O_RDWR);
+    const int log = ::open(err.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    ::dup2(null, 0), ::dup2(null, 1), ::dup2(log, 2);
+    std::vector<char*> argv = {const_cast<char*>(WAM_CLI)};
+    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    ::execv(WAM_CLI, argv.data());
+    ::_exit(127);
+  }
+  return pid;
 }
 
 }  // namespace wam::testing
