@@ -90,6 +90,12 @@ add_test(NAME goldens_reproducible
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/check_goldens.py $<TARGET_FILE:wam> ${CMAKE_SOURCE_DIR}/tests/reference/goldens)
 set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 
+# `wam label` against the paper's formulas recomputed in float64 PyTorch on the same model and noise
+# (tests/reference/labels_reference.py): tiny and small students and a tiny teacher-only model.
+add_test(NAME labels_pytorch
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/labels_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(labels_pytorch PROPERTIES TIMEOUT 900)
+
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
 # (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and
 # `wam run --instruction` on them.

@@ -462,7 +462,8 @@ class FastWAMReference:
         self.v, self.a = cfg["video"], cfg["action"]
         self.heads, self.d = self.a["num_heads"], self.a["head_dim"]
         assert self.v["num_heads"] == self.heads and self.v["head_dim"] == self.d
-        self.gate = float(cfg["interval"]["gate"])
+        # A teacher-only export (docs/export-format.md) has no interval section and no scheduler.
+        self.gate = float(cfg["interval"]["gate"]) if "interval" in cfg else 0.0
         self.shift = float(cfg["schedule"]["shift"])
         self.budgets = list(cfg.get("budgets", list(range(1, 11))))
         self.switch = AdapterSwitch()
@@ -478,7 +479,7 @@ class FastWAMReference:
         if merge_lora:
             self._merge_lora()
         self._lora_to_dtype()
-        self.sched = self._load_scheduler().to(self.state_dtype)
+        self.sched = self._load_scheduler().to(self.state_dtype) if "scheduler" in cfg else None
         self.stats = load_stats(export_dir)
 
     # ---- loading
