@@ -10,6 +10,7 @@
 #include <tuple>
 
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/prompt_template.h"
 #include "importer/strict_json.h"
 
@@ -377,13 +378,7 @@ ModelConfig parse_config(const std::string& json_text, const std::string& file_l
   return with_context(file_label, [&] { return parse(root); });
 }
 
-ModelConfig read_config(const std::filesystem::path& path) {
-  std::ifstream file(path, std::ios::binary);
-  if (!file) fail(path.string(), ": cannot open");
-  std::stringstream text;
-  text << file.rdbuf();
-  return parse_config(text.str(), path.string());
-}
+ModelConfig read_config(const std::filesystem::path& path) { return parse_config(read_text_file(path), path.string()); }
 
 std::string config_to_json(const ModelConfig& c) {
   auto expert = [](const ExpertConfig& e) {

@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/strict_json.h"
 #include "importer/config.h"
 #include "importer/confined_path.h"
@@ -17,14 +18,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-std::string read_text(const fs::path& path) {
-  std::ifstream file(path, std::ios::binary);
-  if (!file) fail(path.string(), ": cannot open");
-  std::stringstream text;
-  text << file.rdbuf();
-  return text.str();
-}
 
 void require_file(const fs::path& path, const char* what) {
   if (!fs::is_regular_file(path)) fail(path.string(), ": missing (", what, "; see docs/export-format.md)");
@@ -315,7 +308,7 @@ Export load_export(const fs::path& dir) {
   }
 
   require_file(dir / "stats.json", "the normalization statistics");
-  ex.stats = parse_stats(read_text(dir / "stats.json"), (dir / "stats.json").string(), c.proprio_dim, c.action.action_dim);
+  ex.stats = parse_stats(read_text_file(dir / "stats.json"), (dir / "stats.json").string(), c.proprio_dim, c.action.action_dim);
   return ex;
 }
 

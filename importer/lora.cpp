@@ -14,6 +14,7 @@
 #include <utility>
 
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/strict_json.h"
 #include "importer/safetensors.h"
 
@@ -103,15 +104,6 @@ bool saved_covers(const AdapterConfig& c, const std::string& tensor_name) {
       if (suffix_match(module, entry)) return true;
   }
   return false;
-}
-
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) fail(path.string(), ": cannot read");
-  std::ostringstream text;
-  text << in.rdbuf();
-  if (in.bad()) fail(path.string(), ": cannot read");
-  return text.str();
 }
 
 enum class Part { Down, Up, Alpha, Bias };
@@ -249,7 +241,7 @@ Adapter read_adapter(const std::filesystem::path& adapter_dir, const AdapterTarg
   const std::string where = model_path.string();
 
   std::optional<AdapterConfig> config;
-  if (fs::exists(config_path)) config = parse_adapter_config(read_text(config_path), config_label);
+  if (fs::exists(config_path)) config = parse_adapter_config(read_text_file(config_path), config_label);
   if (!fs::exists(model_path)) fail(where, ": missing (the adapter's weights)");
   const SafetensorsFile file = SafetensorsFile::open(model_path);
   if (file.entries().empty()) fail(where, ": holds no tensors");

@@ -8,6 +8,7 @@
 
 #include "base/atomic_file.h"
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/config.h"
 #include "importer/export.h"
 #include "importer/safetensors.h"
@@ -16,17 +17,6 @@ namespace wam {
 
 namespace fs = std::filesystem;
 
-namespace {
-
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) fail(path.string(), ": cannot read it");
-  std::stringstream text;
-  text << in.rdbuf();
-  return text.str();
-}
-
-}  // namespace
 
 Percentiles paper_percentiles(const std::string& modality) {
   if (modality == "video") return {10, 20};
@@ -66,7 +56,7 @@ std::map<std::string, Thresholds> write_thresholds(const fs::path& export_dir, c
   using json = nlohmann::ordered_json;
   const fs::path path = export_dir / "config.json";
   if (!fs::is_directory(export_dir)) fail(export_dir.string(), ": no such export directory");
-  const std::string text = read_text(path);
+  const std::string text = read_text_file(path);
   const ModelConfig config = with_context(path.string(), [&] { return parse_config(text); });
   json j = json::parse(text);
   if (!scheduler.empty()) {
@@ -105,7 +95,7 @@ std::map<std::string, Thresholds> write_thresholds(const fs::path& export_dir, c
     for (const SafetensorsEntry& e : file.entries())
       if (e.dtype != DType::F32 && e.dtype != DType::BF16 && e.dtype != DType::F16)
         fail(scheduler.string(), ": tensor '", e.name, "': dtype ", dtype_name(e.dtype), " (expected F32, BF16 or F16)");
-    write_file_atomically(export_dir / "scheduler.safetensors", read_text(scheduler));
+    write_file_atomically(export_dir / "scheduler.safetensors", read_text_file(scheduler));
   }
   write_file_atomically(path, updated);
   return config.thresholds;

@@ -11,7 +11,7 @@ function(wam_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endfunction()
 
-wam_test(base_test SOURCES base/atomic_file_test.cpp LIBS wam_base)
+wam_test(base_test SOURCES base/atomic_file_test.cpp base/text_file_test.cpp LIBS wam_base)
 
 wam_test(importer_test
   SOURCES importer/safetensors_test.cpp importer/lora_test.cpp importer/config_test.cpp importer/name_map_test.cpp importer/export_test.cpp

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/config.h"
 #include "importer/export.h"
 #include "importer/safetensors.h"
@@ -20,11 +21,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using testing::throws_with;
-
-std::string file_text(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
 
 TEST(Percentile, IsNumpysLinearInterpolation) {
   // numpy.percentile([3, 1, 4, 1, 5], [0, 20, 50, 80, 100, 37.5, 62.5]) = [1, 1, 3, 4.2, 5, 2, 3.5]
@@ -94,7 +90,7 @@ class CalibrateExport : public ::testing::Test {
 
 TEST_F(CalibrateExport, WritesOnlyTheThresholdsInPlace) {
   const fs::path path = tmp / "export" / "config.json";
-  const nlohmann::ordered_json before = nlohmann::ordered_json::parse(file_text(path));
+  const nlohmann::ordered_json before = nlohmann::ordered_json::parse(read_text_file(path));
   const ModelConfig c = read_config(path);
   const LabelTable labels = labels_for(c);
   const auto thresholds = calibrate_thresholds(labels);
@@ -103,7 +99,7 @@ TEST_F(CalibrateExport, WritesOnlyTheThresholdsInPlace) {
   const ModelConfig after = read_config(path);
   EXPECT_DOUBLE_EQ(after.thresholds.at("action").easy, thresholds.at("action").easy);
   EXPECT_DOUBLE_EQ(after.thresholds.at("action").hard, thresholds.at("action").hard);
-  nlohmann::ordered_json j = nlohmann::ordered_json::parse(file_text(path));
+  nlohmann::ordered_json j = nlohmann::ordered_json::parse(read_text_file(path));
   std::vector<std::string> keys_before, keys_after;
   for (auto it = before.begin(); it != before.end(); ++it) keys_before.push_back(it.key());
   for (auto it = j.begin(); it != j.end(); ++it) keys_after.push_back(it.key());
@@ -117,9 +113,9 @@ TEST_F(CalibrateExport, RefusesWhatTheLabelsDoNotFit) {
   const ModelConfig c = read_config(tmp / "export" / "config.json");
   const LabelTable labels = labels_for(c);
   const auto thresholds = calibrate_thresholds(labels);
-  const std::string teacher_config = file_text(tmp / "teacher" / "config.json");
+  const std::string teacher_config = read_text_file(tmp / "teacher" / "config.json");
   EXPECT_TRUE(throws_with([&] { write_thresholds(tmp / "teacher", labels, thresholds); }, {"config.json", "no scheduler section", "train-scheduler"}));
-  EXPECT_EQ(file_text(tmp / "teacher" / "config.json"), teacher_config);
+  EXPECT_EQ(read_text_file(tmp / "teacher" / "config.json"), teacher_config);
   ModelConfig fewer = c;
   fewer.budgets = {1, 2};
   EXPECT_TRUE(throws_with([&] { write_thresholds(tmp / "export", labels_for(fewer), calibrate_thresholds(labels_for(fewer))); }, {"budgets"}));
@@ -150,14 +146,14 @@ TEST_F(CalibrateExport, InstallsATrainedSchedulerIntoATeacherOnlyExport) {
   EXPECT_FALSE(ex.config.has_interval);
   EXPECT_EQ(ex.config.scheduler.width, 16);
   EXPECT_DOUBLE_EQ(ex.config.thresholds.at("action").hard, thresholds.at("action").hard);
-  EXPECT_EQ(file_text(tmp / "teacher" / "scheduler.safetensors"), file_text(tmp / "s.safetensors"));
+  EXPECT_EQ(read_text_file(tmp / "teacher" / "scheduler.safetensors"), read_text_file(tmp / "s.safetensors"));
 }
 
 TEST_F(CalibrateExport, RefusesASchedulerThatDoesNotFitItsSection) {
   const ModelConfig student = read_config(tmp / "export" / "config.json");
   const LabelTable labels = labels_for(student);
   const auto thresholds = calibrate_thresholds(labels);
-  const std::string config = file_text(tmp / "teacher" / "config.json");
+  const std::string config = read_text_file(tmp / "teacher" / "config.json");
   const std::string section = R"({"width": 16, "layers": 4, "heads": 2, "ffn": 32, "modalities": ["action"]})";
   EXPECT_TRUE(throws_with([&] { write_thresholds(tmp / "teacher", labels, thresholds, trained_scheduler(tmp / "export", tmp / "a", "")); },
                           {"__metadata__ has no 'scheduler'", "train-scheduler"}));
@@ -169,7 +165,7 @@ TEST_F(CalibrateExport, RefusesASchedulerThatDoesNotFitItsSection) {
   EXPECT_TRUE(throws_with([&] {
     write_thresholds(tmp / "teacher", labels, thresholds, trained_scheduler(tmp / "export", tmp / "d", section, [](auto& t) { t.pop_back(); }));
   }, {"missing"}));
-  EXPECT_EQ(file_text(tmp / "teacher" / "config.json"), config);  // nothing written
+  EXPECT_EQ(read_text_file(tmp / "teacher" / "config.json"), config);  // nothing written
   EXPECT_FALSE(fs::exists(tmp / "teacher" / "scheduler.safetensors"));
 }
 

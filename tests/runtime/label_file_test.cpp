@@ -10,6 +10,7 @@
 #include <functional>
 
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/config.h"
 #include "importer/safetensors.h"
 #include "importer/synth.h"
@@ -20,11 +21,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using testing::throws_with;
-
-std::string file_bytes(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
 
 LabelRun test_run(int64_t samples) {
   LabelRun run;
@@ -111,7 +107,7 @@ TEST(LabelFile, RefusesToOverwriteWithoutForce) {
   const LabelTable t = table_of(test_run(2), {});
   { std::ofstream(tmp / "mine.safetensors") << "my own file"; }
   EXPECT_TRUE(throws_with([&] { write_label_file(tmp / "mine.safetensors", t, false); }, {"mine.safetensors", "exists", "--force"}));
-  EXPECT_EQ(file_bytes(tmp / "mine.safetensors"), "my own file");
+  EXPECT_EQ(read_text_file(tmp / "mine.safetensors"), "my own file");
   write_label_file(tmp / "mine.safetensors", t, true);
   EXPECT_EQ(read_label_file(tmp / "mine.safetensors").rows, 2);
 }
@@ -131,7 +127,7 @@ TEST(LabelMerge, ShardsInAnyOrderEqualTheWholeRunByteForByte) {
     }
     const fs::path merged = tmp / cat("merged", n, ".safetensors");
     write_label_file(merged, merge_label_files(shards), false);
-    EXPECT_EQ(file_bytes(merged), file_bytes(tmp / "all.safetensors")) << n << " shards";
+    EXPECT_EQ(read_text_file(merged), read_text_file(tmp / "all.safetensors")) << n << " shards";
   }
 }
 
@@ -213,7 +209,7 @@ TEST(LabelRecords, ResumeTheFinishedSamplesAndRefuseOthers) {
   write_label_record(dir, one);
   write_label_file(tmp / "from_records", read_label_records(dir, run, shard), false);
   write_label_file(tmp / "direct", table_of(run, shard), false);
-  EXPECT_EQ(file_bytes(tmp / "from_records"), file_bytes(tmp / "direct"));
+  EXPECT_EQ(read_text_file(tmp / "from_records"), read_text_file(tmp / "direct"));
 
   LabelRun other = run;
   other.seed = 4;

@@ -15,6 +15,8 @@
 #include <string>
 #include <vector>
 
+#include "base/text_file.h"
+
 namespace wam::testing {
 
 struct WamResult {
@@ -32,12 +34,7 @@ inline std::string shell_quote(const std::string& s) {
   return out + "'";
 }
 
-inline std::string read_text_file(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+using wam::read_text_file;  // base/text_file.h: tests name it testing::read_text_file too
 
 // `wam ARGS...`, each argument quoted; stdout and stderr go through files in `scratch`.
 inline WamResult run_wam(const std::vector<std::string>& args, const std::filesystem::path& scratch) {
