@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "base/error.h"
+#include "base/text_file.h"
 #include "importer/strict_json.h"
 #include "importer/config.h"
 #include "importer/confined_path.h"
@@ -17,14 +18,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-std::string read_text(const fs::path& path) {
-  std::ifstream file(path, std::ios::binary);
-  if (!file) fail(path.string(), ": cannot open");
-  std::stringstream text;
-  text << file.rdbuf();
-  return text.str();
-}
 
 void require_file(const fs::path& path, const char* what) {
   if (!fs::is_regular_file(path)) fail(path.string(), ": missing (", what, "; see docs/export-format.md)");
@@ -430,7 +423,7 @@ Export load_export(const fs::path& dir) {
   }
 
   require_file(dir / "stats.json", "the normalization statistics");
-  const std::string stats_text = read_text(dir / "stats.json"), stats_label = (dir / "stats.json").string();
+  const std::string stats_text = read_text_file(dir / "stats.json"), stats_label = (dir / "stats.json").string();
   ex.stats = motus ? parse_motus_stats(stats_text, stats_label, c.proprio_dim, c.action.action_dim)
                    : parse_stats(stats_text, stats_label, c.proprio_dim, c.action.action_dim);
   return ex;

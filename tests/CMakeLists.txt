@@ -11,7 +11,7 @@ function(wam_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endfunction()
 
-wam_test(base_test SOURCES base/atomic_file_test.cpp LIBS wam_base)
+wam_test(base_test SOURCES base/atomic_file_test.cpp base/text_file_test.cpp LIBS wam_base)
 
 wam_test(importer_test
   SOURCES importer/safetensors_test.cpp importer/lora_test.cpp importer/config_test.cpp importer/name_map_test.cpp importer/export_test.cpp
@@ -51,6 +51,21 @@ wam_test(runtime_test
   SOURCES runtime/policy_runner_test.cpp runtime/call_io_test.cpp runtime/instruction_cache_test.cpp
   LIBS wam_runtime)
 
+wam_test(sha256_test SOURCES runtime/sha256_test.cpp LIBS wam_sha256)
+
+# The scheduler's offline labels, their files and the thresholds from them (runtime/labels.h, label_file.h,
+# calibrate.h).
+wam_test(labels_test
+  SOURCES runtime/labels_test.cpp runtime/label_file_test.cpp runtime/calibrate_test.cpp
+  LIBS wam_labels nlohmann_json::nlohmann_json)
+
+# `wam label`, `wam label merge` and `wam calibrate` end to end: the real binary.
+wam_test(label_cli_test
+  SOURCES tools/label_test.cpp
+  LIBS wam_labels nlohmann_json::nlohmann_json)
+add_dependencies(label_cli_test wam)
+target_compile_definitions(label_cli_test PRIVATE WAM_CLI="$<TARGET_FILE:wam>")
+
 # The text cache (runtime/text_cache.h) and the prompt template (importer/prompt_template.h).
 wam_test(text_cache_test
   SOURCES runtime/text_cache_test.cpp
@@ -87,6 +102,18 @@ set_tests_properties(goldens_reproducible PROPERTIES TIMEOUT 600)
 add_test(NAME motus_reference_self_check
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/upstream_motus.py --self-check --wam $<TARGET_FILE:wam>)
 set_tests_properties(motus_reference_self_check PROPERTIES TIMEOUT 300)
+
+# `wam label` against the paper's formulas recomputed in float64 PyTorch on the same model and noise
+# (tests/reference/labels_reference.py): tiny and small students and a tiny teacher-only model.
+add_test(NAME labels_pytorch
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/reference/labels_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(labels_pytorch PROPERTIES TIMEOUT 900)
+
+# scripts/train-scheduler (docs/labels.md) on tiny labels: losses and plot, the engine's names, the engine's
+# predictions against PyTorch's after `wam calibrate --scheduler`, a teacher-only model made adaptive.
+add_test(NAME train_scheduler
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/train_scheduler_test.py --wam $<TARGET_FILE:wam>)
+set_tests_properties(train_scheduler PROPERTIES TIMEOUT 600)
 
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
 # (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and

@@ -21,4 +21,8 @@ ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& optio
 // The scheduler's feature groups for fastwam, in token order (docs/fastwam.md), with their widths.
 std::vector<std::pair<std::string, int64_t>> fastwam_feature_groups(const ModelConfig& config);
 
+// The modalities fastwam denoises at inference, in the scheduler's order: its actions alone (FastWAM does not
+// denoise future video at inference), whose valid coordinates are the whole [horizon, action_dim] chunk.
+std::vector<std::string> fastwam_modalities();
+
 }  // namespace wam
