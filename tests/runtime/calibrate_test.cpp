@@ -66,7 +66,7 @@ LabelTable labels_for(const ModelConfig& c) {
   return t;
 }
 
-TEST(Calibrate, ThresholdsArePercentilesOfThePooledBenefits) {
+TEST(Calibrate, ThresholdsArePercentilesOfEverySamplesBenefits) {
   ModelConfig c = preset_config("tiny");
   c.budgets = {1, 2};
   const auto t = calibrate_thresholds(labels_for(c));
