@@ -20,6 +20,7 @@
 #include "tools/bench_plot.h"
 #include "tools/budget_list.h"
 #include "tools/commands.h"
+#include "tools/isa_flag.h"
 
 namespace wam {
 namespace {
@@ -80,8 +81,7 @@ Command add_bench_command(CLI::App& app) {
     if (!a->plot.empty() && fs::path(a->plot).extension() != ".png") fail("--plot: ", a->plot, ": expected a .png file name");
     for (const std::string& f : {a->plot, a->json_file, a->trace})  // fail before minutes of timing, not after
       if (!f.empty() && !fs::is_directory(fs::absolute(f).parent_path())) fail(f, ": its directory does not exist");
-    std::optional<kernels::Isa> isa;
-    if (!a->isa.empty() && !(isa = kernels::isa_from_name(a->isa))) fail("--isa: unknown ISA '", a->isa, "'");
+    const std::optional<kernels::Isa> isa = parse_isa_flag(a->isa);
     const auto model = EngineModel::load(a->model, EngineOptions{isa, a->threads, true, a->mlock});
     const ModelConfig& config = model->config();
     if (const size_t off = model->bundle().misaligned_packed_weights())

@@ -8,6 +8,7 @@
 #include "runtime/engine_runner.h"
 #include "runtime/image_file.h"
 #include "tools/commands.h"
+#include "tools/isa_flag.h"
 
 namespace wam {
 
@@ -33,11 +34,7 @@ Command add_encode_command(CLI::App& app) {
     namespace fs = std::filesystem;
     if (fs::is_directory(a->output)) fail("-o ", a->output, ": is a directory");
     if (!fs::is_regular_file(a->model)) fail(a->model, ": not a bundle (wam encode needs a .wamb converted with --vae)");
-    std::optional<kernels::Isa> isa;
-    if (!a->isa.empty()) {
-      isa = kernels::isa_from_name(a->isa);
-      if (!isa) fail("--isa: unknown ISA '", a->isa, "' (expected portable, avx2, avx512, avx512bf16 or amx)");
-    }
+    const std::optional<kernels::Isa> isa = parse_isa_flag(a->isa);
     const auto engine = EngineModel::load(a->model, EngineOptions{isa, a->threads, true, false});
     const Plan& encoder = engine->encoder();  // fails naming --vae for a bundle without one
     std::vector<RgbImage> frames;

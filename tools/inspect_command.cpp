@@ -10,6 +10,7 @@
 #include "runtime/engine_runner.h"
 #include "runtime/policy.h"
 #include "tools/commands.h"
+#include "tools/isa_flag.h"
 
 namespace wam {
 namespace {
@@ -247,11 +248,7 @@ Command add_inspect_command(CLI::App& app) {
       std::cout << (a->dot ? graph_to_dot(*g) : graph_to_text(*g));
       return 0;
     }
-    std::optional<kernels::Isa> isa;
-    if (!a->isa.empty()) {
-      isa = kernels::isa_from_name(a->isa);
-      if (!isa) fail("--isa: unknown ISA '", a->isa, "'");
-    }
+    const std::optional<kernels::Isa> isa = parse_isa_flag(a->isa);
     // A safetensors file whose metadata says it is a bundle is inspected as one.
     const bool bundle = !fs::is_directory(path) && SafetensorsFile::open(path).metadata().count("wam.format");
     const json j = fs::is_directory(path) ? inspect_export(path) : bundle ? inspect_bundle(path, isa) : inspect_file(path);

@@ -15,6 +15,7 @@
 #include "runtime/label_file.h"
 #include "runtime/labels.h"
 #include "tools/commands.h"
+#include "tools/isa_flag.h"
 
 namespace wam {
 namespace {
@@ -82,6 +83,7 @@ Command add_label_command(CLI::App& app) {
     if (a->data.empty()) fail("label: --data DIR is required (a folder of wam run input files)");
     if (a->output.empty()) fail("label: -o LABELS is required");
     const Shard shard = parse_shard(a->shard);
+    const std::optional<kernels::Isa> isa = parse_isa_flag(a->isa);
     // Before the model loads and is hashed (seconds on base): the output, and the samples.
     if (fs::is_directory(a->output)) fail(a->output, ": is a directory");
     if (fs::exists(a->output) && !a->force) fail(a->output, ": exists; refusing to overwrite it (use --force)");
@@ -89,11 +91,6 @@ Command add_label_command(CLI::App& app) {
     const auto start = Clock::now();
     const bool bundle = fs::is_regular_file(a->model);
     if (!bundle && !fs::is_directory(a->model)) fail(a->model, ": no such bundle or export directory");
-    std::optional<kernels::Isa> isa;
-    if (!a->isa.empty()) {
-      isa = kernels::isa_from_name(a->isa);
-      if (!isa) fail("--isa: unknown ISA '", a->isa, "' (expected portable, avx2, avx512, avx512bf16 or amx)");
-    }
     std::unique_ptr<Export> model_export;
     std::shared_ptr<const EngineModel> engine;
     std::unique_ptr<LabelModel> model;

@@ -12,6 +12,7 @@
 #include "runtime/reference_runner.h"
 #include "runtime/text_cache.h"
 #include "tools/commands.h"
+#include "tools/isa_flag.h"
 
 namespace wam {
 
@@ -65,11 +66,7 @@ Command add_run_command(CLI::App& app) {
     if (bundle && (a->reference || a->teacher))
       fail(a->model, ": --reference and --teacher run the reference executor, which needs the export directory");
     if (!bundle && !fs::is_directory(a->model)) fail(a->model, ": no such bundle or export directory");
-    std::optional<kernels::Isa> isa;
-    if (!a->isa.empty()) {
-      isa = kernels::isa_from_name(a->isa);
-      if (!isa) fail("--isa: unknown ISA '", a->isa, "' (expected portable, avx2, avx512, avx512bf16 or amx)");
-    }
+    const std::optional<kernels::Isa> isa = parse_isa_flag(a->isa);
     std::unique_ptr<Export> model;
     std::shared_ptr<const EngineModel> engine;
     if (a->mlock && !bundle) fail("--mlock: locks a bundle's weights; ", a->model, " is an export directory");

@@ -309,6 +309,17 @@ TEST_F(Cli, UsageErrorsExitNonZero) {
   EXPECT_NE(help.out.find("synth"), std::string::npos);
 }
 
+TEST_F(Cli, AnUnknownIsaIsNamedByEveryCommandThatTakesOne) {  // tools/isa_flag.h
+  const std::string b = bundle().string(), out = (tmp / "out.safetensors").string();
+  const std::vector<std::vector<std::string>> commands = {{"run", b, "-o", out}, {"bench", b, "--calls", "1"},
+                                                          {"inspect", b}, {"encode", b, "--images", "x.png", "-o", out},
+                                                          {"label", b, "--data", tmp.path().string(), "-o", out}};
+  for (std::vector<std::string> args : commands) {
+    args.insert(args.end(), {"--isa", "fast"});
+    EXPECT_TRUE(fails_with(args, {"--isa: unknown ISA 'fast'", "avx512bf16"})) << args[0];
+  }
+}
+
 }  // namespace
 }  // namespace wam
 
