@@ -30,6 +30,9 @@ def write_loss_plot(path, history, title):
     os.close(fd)
     try:
         fig.savefig(tmp, format="png")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 is not what a plot needs
         os.replace(tmp, path)
     finally:
         plt.close(fig)
