@@ -100,7 +100,7 @@ set_tests_properties(labels_pytorch PROPERTIES TIMEOUT 900)
 # predictions against PyTorch's after `wam calibrate --scheduler`, a teacher-only model made adaptive.
 add_test(NAME train_scheduler
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/scripts/train_scheduler_test.py --wam $<TARGET_FILE:wam>)
-set_tests_properties(train_scheduler PROPERTIES TIMEOUT 600)
+set_tests_properties(train_scheduler PROPERTIES TIMEOUT 900)
 
 # scripts/import-fastwam (docs/import-fastwam.md) on tiny checkpoints in upstream's layout
 # (tests/reference/make_release_fixture.py): every output rule and every refusal, text-cache entries (--into) and

@@ -86,6 +86,7 @@ Command add_label_command(CLI::App& app) {
     const std::optional<kernels::Isa> isa = parse_isa_flag(a->isa);
     // Before the model loads and is hashed (seconds on base): the output, and the samples.
     if (fs::is_directory(a->output)) fail(a->output, ": is a directory");
+    if (!fs::is_directory(fs::absolute(a->output).parent_path())) fail(a->output, ": its directory does not exist");
     if (fs::exists(a->output) && !a->force) fail(a->output, ": exists; refusing to overwrite it (use --force)");
     std::vector<std::string> samples = list_label_samples(a->data);
     const auto start = Clock::now();

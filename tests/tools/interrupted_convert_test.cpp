@@ -157,7 +157,7 @@ TEST_F(InterruptedConvert, SigintWhileCompilingKeepsThePreviousBundle) {
   fs::create_directory(out_dir());
   write_previous_bundle();
   ASSERT_TRUE(interrupt(SIGINT, [&](pid_t, const fs::path& err) {
-    return testing::read_text_file(err).find("compiling:") != std::string::npos;
+    return fs::exists(err) && testing::read_text_file(err).find("compiling:") != std::string::npos;  // before the child opens it: not yet
   }));
   expect_previous_bundle_kept();
 }

@@ -195,6 +195,9 @@ TEST_F(Label, RefusalsAreOneErrorLine) {
   EXPECT_TRUE(fails_with({"label", (tmp / "absent.wamb").string(), "--data", d.string(), "-o", out.string()}, {"absent.wamb", "no such bundle"}));
   EXPECT_TRUE(fails_with({"label", keep().string(), "--data", (tmp / "nodata").string(), "-o", out.string()}, {"--data", "no such directory"}));
   EXPECT_TRUE(fails_with({"label", keep().string(), "--data", d.string(), "-o", out.string(), "--shard", "2/2"}, {"--shard", "2/2"}));
+  EXPECT_TRUE(fails_with({"label", keep().string(), "--data", d.string(), "-o", (tmp / "nodir" / "l.safetensors").string()},
+                         {"nodir", "its directory does not exist"}));
+  EXPECT_FALSE(fs::exists(tmp / "nodir"));
   EXPECT_TRUE(fails_with({"label", keep().string(), "--data", d.string(), "-o", out.string(), "--reference-steps", "1"}, {"--reference-steps", "at least 2"}));
   EXPECT_TRUE(fails_with({"label", bundle().string(), "--data", d.string(), "-o", out.string()}, {"model.wamb", "has no teacher", "--keep-lora"}));
   { std::ofstream(out) << "mine"; }
