@@ -39,13 +39,13 @@ struct EulerPath {
 };
 
 // The teacher from `start` over `times` (descending), one Euler step per interval (runtime/policy.h's update).
-EulerPath integrate_teacher(LabelModel& model, const std::vector<float>& start, std::vector<double> times, int64_t& evaluations) {
+EulerPath integrate_teacher(Teacher& teacher, const std::vector<float>& start, std::vector<double> times, int64_t& evaluations) {
   EulerPath path;
   path.s = std::move(times);
   path.x.push_back(start);
   for (size_t j = 0; j + 1 < path.s.size(); ++j) {
     std::vector<float> v(start.size());
-    model.teacher(path.x[j].data(), path.s[j], v.data());
+    teacher.velocity(path.x[j].data(), path.s[j], v.data());
     ++evaluations;
     std::vector<float> next = path.x[j];
     flow_map_update(path.s[j], path.s[j + 1], v.data(), next.size(), next.data());
@@ -62,65 +62,51 @@ std::vector<double> average_velocity(const std::vector<double>& a, const std::ve
   return out;
 }
 
-class EngineLabelModel final : public LabelModel {
+// The teacher plans of the student's session (they share its pool, its work arena and its context mask).
+class EngineTeacher final : public Teacher {
  public:
-  explicit EngineLabelModel(std::shared_ptr<const EngineModel> model) : model_(std::move(model)), session_(model_) {
-    model_->teacher_step();  // names --keep-lora when the bundle has no teacher
-  }
-  const ModelConfig& config() const override { return model_->config(); }
-  const NormStats& stats() const override { return model_->bundle().stats(); }
-  bool has_interval(double t, double r) const override { return model_->find_interval(t, r).has_value(); }
-  void prologue(const CallInputs& inputs) override {
-    session_.run_prologue(inputs);
-    session_.run_teacher_prologue(inputs);
-  }
-  void student(const float* x, double t, double r, float* u, float* hidden) override { session_.velocity(x, t, r, u, hidden); }
-  void teacher(const float* x, double t, float* v) override {
-    const size_t n = size_t(config().action.horizon * config().action.action_dim);
-    const std::vector<float> out = session_.teacher_velocity(std::vector<float>(x, x + n), t);
+  explicit EngineTeacher(EngineSession& session) : session_(session) {}
+  void prologue(const CallInputs& inputs) override { session_.run_teacher_prologue(inputs); }
+  void velocity(const float* x, double t, float* v) override {
+    const ModelConfig& c = session_.config();
+    const std::vector<float> out = session_.teacher_velocity(std::vector<float>(x, x + c.action.horizon * c.action.action_dim), t);
     std::copy(out.begin(), out.end(), v);
   }
 
  private:
-  std::shared_ptr<const EngineModel> model_;
-  EngineSession session_;
+  EngineSession& session_;
 };
 
-class ReferenceLabelModel final : public LabelModel {
+class ReferenceTeacher final : public Teacher {
  public:
-  explicit ReferenceLabelModel(const Export& model) : model_(model), student_(model, false), teacher_(model, true) {}
-  const ModelConfig& config() const override { return model_.config; }
-  const NormStats& stats() const override { return model_.stats; }
-  bool has_interval(double, double) const override { return true; }
-  void prologue(const CallInputs& inputs) override {
-    student_context_ = student_.prologue(inputs);
-    teacher_context_ = teacher_.prologue(inputs);
-  }
-  void student(const float* x, double t, double r, float* u, float* hidden) override {
-    std::vector<float> h;
-    const std::vector<float> out = student_.velocity(student_context_, chunk(x), t, r, hidden ? &h : nullptr);
-    std::copy(out.begin(), out.end(), u);
-    if (hidden) std::copy(h.begin(), h.end(), hidden);
-  }
-  void teacher(const float* x, double t, float* v) override {
-    const std::vector<float> out = teacher_.velocity(teacher_context_, chunk(x), t, t);
+  explicit ReferenceTeacher(const Export& model) : model_(model), runner_(model, true) {}
+  void prologue(const CallInputs& inputs) override { context_ = runner_.prologue(inputs); }
+  void velocity(const float* x, double t, float* v) override {
+    const ModelConfig& c = model_.config;
+    const std::vector<float> out = runner_.velocity(context_, std::vector<float>(x, x + c.action.horizon * c.action.action_dim), t, t);
     std::copy(out.begin(), out.end(), v);
   }
 
  private:
-  std::vector<float> chunk(const float* x) const { return std::vector<float>(x, x + config().action.horizon * config().action.action_dim); }
   const Export& model_;
-  ReferenceRunner student_, teacher_;
-  TensorMap student_context_, teacher_context_;
+  ReferenceRunner runner_;
+  TensorMap context_;
 };
 
 }  // namespace
 
-std::unique_ptr<LabelModel> engine_label_model(std::shared_ptr<const EngineModel> model) {
-  return std::make_unique<EngineLabelModel>(std::move(model));
+LabelModel engine_label_model(std::shared_ptr<const EngineModel> model) {
+  model->teacher_step();  // names --keep-lora when the bundle has no teacher
+  LabelModel m;
+  auto session = std::make_unique<EngineSession>(std::move(model));
+  m.teacher = std::make_unique<EngineTeacher>(*session);
+  m.student = std::move(session);
+  return m;
 }
 
-std::unique_ptr<LabelModel> reference_label_model(const Export& model) { return std::make_unique<ReferenceLabelModel>(model); }
+LabelModel reference_label_model(const Export& model) {
+  return {std::make_unique<ReferenceRunner>(model, false), std::make_unique<ReferenceTeacher>(model)};
+}
 
 double label_rms(std::span<const double> p) {
   double sum = 0;
@@ -162,9 +148,10 @@ std::vector<double> benefit_weights(int budget) {
   return w;
 }
 
-Labeller::Labeller(LabelModel& model, const LabelOptions& options)
-    : model_(model), options_(options), groups_(fastwam_feature_groups(model.config())), modalities_(fastwam_modalities()) {
-  const ModelConfig& c = model.config();
+Labeller::Labeller(Denoiser& student, Teacher& teacher, const LabelOptions& options)
+    : student_(student), teacher_(teacher), options_(options), groups_(fastwam_feature_groups(student.config())),
+      modalities_(fastwam_modalities()) {
+  const ModelConfig& c = student.config();
   if (options.reference_steps < 2) fail("--reference-steps: expected at least 2 (the risk statistics compare consecutive velocities), got ", options.reference_steps);
   if (!(options.epsilon > 0)) fail("labels: epsilon must be positive, got ", options.epsilon);
   if (c.has_scheduler && c.scheduler.modalities != modalities_)
@@ -174,7 +161,7 @@ Labeller::Labeller(LabelModel& model, const LabelOptions& options)
     const std::vector<double> s = schedule_sigmas(budget, c.shift);
     for (int i = 0; i < budget; ++i) {
       const double t = i == 0 ? 1.0 : s[size_t(i)], r = i == 0 ? 0.0 : s[size_t(i) + 1];  // the preview, then the updates
-      if (!model.has_interval(t, r))
+      if (!student.has_interval(t, r))
         fail("budget ", budget, ": its interval (", t, ", ", r, ") is not compiled in the model; labels need every budget of ",
              "config.json's (convert without --budgets)");
     }
@@ -184,20 +171,22 @@ Labeller::Labeller(LabelModel& model, const LabelOptions& options)
 }
 
 SampleLabels Labeller::label(const CallInputs& in) {
-  const ModelConfig& c = model_.config();
+  const ModelConfig& c = student_.config();
   const size_t n = size_t(c.action.horizon * c.action.action_dim);
   const double eps = options_.epsilon;
   SampleLabels out;
-  model_.prologue(in);
+  // The prologues as a policy call makes them (the state normalized first), the student's and the teacher's.
+  const std::vector<float> state = normalize_state(in.state.to_f32(), student_.stats().state_mean, student_.stats().state_std);
+  student_.prologue(input_views(in), state.data(), true);
+  teacher_.prologue(in);
 
   // 1. The preview and the scheduler's features from it, on the normalized state, the text and its mask.
   const std::vector<float> x1 = in.noise.to_f32();
   std::vector<float> u_pre(n), hidden(size_t(c.action.horizon * c.action.hidden_dim)), x0_hat(n);
-  model_.student(x1.data(), 1.0, 0.0, u_pre.data(), hidden.data());
+  student_.velocity(x1.data(), 1.0, 0.0, u_pre.data(), hidden.data());
   ++out.student_evaluations;
   preview_state(x1.data(), u_pre.data(), n, x0_hat.data());
   {
-    const std::vector<float> state = normalize_state(in.state.to_f32(), model_.stats().state_mean, model_.stats().state_std);
     Tensor mask = Tensor::zeros(DType::U8, {c.text_len});
     fill_context_mask(input_views(in), c.text_len, false, mask.mutable_data_as<uint8_t>());
     const TensorMap features = run_reference(features_, {},
@@ -210,7 +199,7 @@ SampleLabels Labeller::label(const CallInputs& in) {
   }
 
   // 2, 3. The teacher from x_1 on the reference grid, and its risk statistics.
-  const EulerPath teacher = integrate_teacher(model_, x1, grid_, out.teacher_evaluations);
+  const EulerPath teacher = integrate_teacher(teacher_, x1, grid_, out.teacher_evaluations);
   std::vector<std::vector<double>> velocities;
   for (const std::vector<float>& v : teacher.v) velocities.push_back(widen(v.data(), v.size()));
   const auto [dir, rel] = risk_statistics(velocities, eps);
@@ -229,10 +218,10 @@ SampleLabels Labeller::label(const CallInputs& in) {
       std::vector<double> restart_times = {t[1]};
       for (double g : grid_)
         if (g < t[1] - kSameTime) restart_times.push_back(g);
-      const EulerPath restarted = integrate_teacher(model_, x, restart_times, out.teacher_evaluations);
+      const EulerPath restarted = integrate_teacher(teacher_, x, restart_times, out.teacher_evaluations);
       for (int i = 1; i < budget; ++i) {
         const double ti = t[size_t(i)], tr = t[size_t(i) + 1];
-        model_.student(x.data(), ti, tr, u.data(), nullptr);
+        student_.velocity(x.data(), ti, tr, u.data(), nullptr);
         ++out.student_evaluations;
         s += w[size_t(i)] * label_psi(widen(u.data(), n), average_velocity(widen(x.data(), n), restarted.at(tr), ti - tr), eps);
         flow_map_update(ti, tr, u.data(), n, x.data());

@@ -29,6 +29,7 @@
 #include "graph/builders/fastwam.h"
 #include "importer/export.h"
 #include "runtime/call_io.h"
+#include "runtime/denoiser.h"
 #include "runtime/engine_runner.h"
 
 namespace wam {
@@ -38,27 +39,28 @@ struct LabelOptions {
   double epsilon = 1e-8;     // the safeguard of the ratios and cosines
 };
 
-// What labelling needs of a model: its flow map u(x, t, r) on the deployment path and its teacher's
-// instantaneous velocity v(x, t), each on the context of the inputs of the last prologue().
-class LabelModel {
+// The teacher of a labelling run: the base model's instantaneous velocity v(x, t) [H, A], on the context of
+// the inputs of its last prologue(). The student is the model's own Denoiser (runtime/denoiser.h), the one a
+// policy call runs.
+class Teacher {
  public:
-  virtual ~LabelModel() = default;
-  virtual const ModelConfig& config() const = 0;
-  virtual const NormStats& stats() const = 0;
-  // Whether u(x, t, r) can be evaluated at (t, r) (a bundle has only its budgets' intervals compiled).
-  virtual bool has_interval(double t, double r) const = 0;
-  virtual void prologue(const CallInputs& inputs) = 0;  // the student's and the teacher's
-  // u [H, A]; the last block's output [H, hidden] into `hidden` if non-null.
-  virtual void student(const float* x, double t, double r, float* u, float* hidden) = 0;
-  virtual void teacher(const float* x, double t, float* v) = 0;
+  virtual ~Teacher() = default;
+  virtual void prologue(const CallInputs& inputs) = 0;
+  virtual void velocity(const float* x, double t, float* v) = 0;
 };
 
-// A bundle on the engine: its step plans are the student, its teacher plans the teacher (throws wam::Error
-// naming --keep-lora for a bundle without them). On a teacher-only bundle both are the base model, and budget
-// K's path is the teacher's own K-step Euler call.
-std::unique_ptr<LabelModel> engine_label_model(std::shared_ptr<const EngineModel> model);
-// An export on the reference executor: the student graphs and the teacher graphs.
-std::unique_ptr<LabelModel> reference_label_model(const Export& model);
+// The two halves a labelling run needs, and what owns them.
+struct LabelModel {
+  std::unique_ptr<Denoiser> student;
+  std::unique_ptr<Teacher> teacher;
+};
+
+// A bundle on the engine: an EngineSession (its step plans) and its teacher plans (throws wam::Error naming
+// --keep-lora for a bundle without them). On a teacher-only bundle both are the base model, and budget K's
+// path is the teacher's own K-step Euler call.
+LabelModel engine_label_model(std::shared_ptr<const EngineModel> model);
+// An export on the reference executor: its student graphs and its teacher graphs.
+LabelModel reference_label_model(const Export& model);
 
 // One sample's labels. M = the modalities (fastwam_modalities()), B = the config's budgets.
 struct SampleLabels {
@@ -71,7 +73,7 @@ struct SampleLabels {
 class Labeller {
  public:
   // Checks that the model can be labelled: fastwam's modalities, every budget's path compiled, N >= 2.
-  Labeller(LabelModel& model, const LabelOptions& options);
+  Labeller(Denoiser& student, Teacher& teacher, const LabelOptions& options);
   SampleLabels label(const CallInputs& inputs);
 
   const std::vector<std::pair<std::string, int64_t>>& feature_groups() const { return groups_; }
@@ -79,7 +81,8 @@ class Labeller {
   const std::vector<double>& reference_grid() const { return grid_; }  // s_0 = 1 > ... > s_N = 0
 
  private:
-  LabelModel& model_;
+  Denoiser& student_;
+  Teacher& teacher_;
   LabelOptions options_;
   std::vector<std::pair<std::string, int64_t>> groups_;
   std::vector<std::string> modalities_;

@@ -94,7 +94,7 @@ Command add_label_command(CLI::App& app) {
     if (!bundle && !fs::is_directory(a->model)) fail(a->model, ": no such bundle or export directory");
     std::unique_ptr<Export> model_export;
     std::shared_ptr<const EngineModel> engine;
-    std::unique_ptr<LabelModel> model;
+    LabelModel model;
     if (bundle) {
       engine = EngineModel::load(a->model, EngineOptions{isa, a->threads, true, false});
       model = with_context(a->model, [&] { return engine_label_model(engine); });
@@ -104,8 +104,8 @@ Command add_label_command(CLI::App& app) {
     }
     LabelOptions options;
     options.reference_steps = a->reference_steps;
-    Labeller labeller(*model, options);
-    const ModelConfig& config = model->config();
+    Labeller labeller(*model.student, *model.teacher, options);
+    const ModelConfig& config = model.student->config();
     const LabelRun run = make_label_run(a->model, config, labeller, options, a->seed, std::move(samples));
     const auto [begin, end] = shard_range(shard, int64_t(run.samples.size()));
     const fs::path partial = label_partial_dir(a->output);

@@ -73,7 +73,7 @@ struct Evaluation {
 };
 
 // The tiny preset's config (8 x 14 chunk) with identity statistics; student and teacher are the given fields.
-class FakeModel final : public LabelModel {
+class FakeModel final : public Denoiser, public Teacher {
  public:
   FakeModel(std::vector<int> budgets, Field student, Field teacher) : student_field_(std::move(student)), teacher_field_(std::move(teacher)) {
     config_ = preset_config("tiny");
@@ -86,21 +86,26 @@ class FakeModel final : public LabelModel {
   const ModelConfig& config() const override { return config_; }
   const NormStats& stats() const override { return stats_; }
   bool has_interval(double t, double r) const override { return !(t == missing_t && r == missing_r); }
-  void prologue(const CallInputs&) override { ++prologues; }
-  void student(const float* x, double t, double r, float* u, float* hidden) override {
+  InstructionUse prologue(const Inputs&, const float*, bool) override {
+    ++prologues;
+    return {};
+  }
+  void prologue(const CallInputs&) override { ++teacher_prologues; }
+  void velocity(const float* x, double t, double r, float* u, float* hidden) override {
     student_calls.push_back({t, r});
     put(student_field_(chunk(x), t, r), u);
     if (hidden)
       for (int64_t i = 0; i < config_.action.horizon * config_.action.hidden_dim; ++i) hidden[i] = float(std::sin(0.1 * double(i)) + t);
   }
-  void teacher(const float* x, double t, float* v) override {
+  void velocity(const float* x, double t, float* v) override {
     teacher_calls.push_back({t, t});
     put(teacher_field_(chunk(x), t, t), v);
   }
   size_t n() const { return size_t(config_.action.horizon * config_.action.action_dim); }
 
   std::vector<Evaluation> student_calls, teacher_calls;
-  int prologues = 0;
+  void scheduler(const float*, const float*, const float*, const Inputs&, float*, float*) override { FAIL() << "no scheduler"; }
+  int prologues = 0, teacher_prologues = 0;
   double missing_t = -1, missing_r = -1;
 
  private:
@@ -137,13 +142,14 @@ TEST(Labeller, ExactStudentOnAStraightTeacherScoresOne) {
   FakeModel m({1, 2, 3, 4, 7, 10}, straight(data_point(112)), straight(data_point(112)));
   LabelOptions o;
   o.reference_steps = 20;
-  Labeller labeller(m, o);
+  Labeller labeller(m, m, o);
   const SampleLabels l = labeller.label(fake_inputs(m.config()));
   ASSERT_EQ(l.benefit.size(), 6u);
   for (double s : l.benefit) EXPECT_NEAR(s, 1.0, 1e-5);
   EXPECT_NEAR(l.kappa_dir[0], 0.0, 1e-6);  // one direction all along
   EXPECT_NEAR(l.kappa_rel[0], 0.0, 1e-5);
   EXPECT_EQ(m.prologues, 1);
+  EXPECT_EQ(m.teacher_prologues, 1);
 }
 
 TEST(Labeller, ScaledStudentHasTheClosedFormOnBudgetsOneAndTwo) {
@@ -152,7 +158,7 @@ TEST(Labeller, ScaledStudentHasTheClosedFormOnBudgetsOneAndTwo) {
   // flow from that state), so psi is the same on both: S_K = 1/2 + exp(-2|c-1|/(c+1))/2.
   const double c = 1.5;
   FakeModel m({1, 2}, straight(data_point(112), c), straight(data_point(112)));
-  Labeller labeller(m, {});
+  Labeller labeller(m, m, {});
   const SampleLabels l = labeller.label(fake_inputs(m.config()));
   const double expected = 0.5 + 0.5 * std::exp(-2.0 * (c - 1.0) / (c + 1.0));
   for (double s : l.benefit) EXPECT_NEAR(s, expected, 2e-6);
@@ -164,7 +170,7 @@ TEST(Labeller, APreviewOnlyErrorWeighsTwoToTheMinusI) {
   const Field exact = straight(x0), scaled = straight(x0, 2.0);
   Field student = [&](const std::vector<double>& x, double t, double r) { return t == 1.0 && r == 0.0 ? scaled(x, t, r) : exact(x, t, r); };
   FakeModel m({1, 2, 3, 6}, student, exact);
-  Labeller labeller(m, {});
+  Labeller labeller(m, m, {});
   const SampleLabels l = labeller.label(fake_inputs(m.config()));
   const double psi = 0.5 + 0.5 * std::exp(-2.0 / 3.0);
   for (size_t k = 0; k < 4; ++k) {
@@ -185,7 +191,7 @@ TEST(Labeller, RiskStatisticsOfACurvedTeacher) {
   });
   LabelOptions o;
   o.reference_steps = 12;
-  Labeller labeller(m, o);
+  Labeller labeller(m, m, o);
   const SampleLabels l = labeller.label(fake_inputs(m.config()));
   const std::vector<double> s = schedule_sigmas(12, m.config().shift);
   double rel = 0;
@@ -199,7 +205,7 @@ TEST(Labeller, BudgetOneUsesOnlyThePreviewInterval) {
   FakeModel m({1}, straight(data_point(112), 1.2), straight(data_point(112)));
   LabelOptions o;
   o.reference_steps = 16;
-  Labeller labeller(m, o);
+  Labeller labeller(m, m, o);
   const SampleLabels l = labeller.label(fake_inputs(m.config()));
   ASSERT_EQ(m.student_calls.size(), 1u);
   EXPECT_EQ(m.student_calls[0].t, 1.0);
@@ -213,7 +219,7 @@ TEST(Labeller, EvaluatesEachBudgetsDeploymentPathAndRestartsOncePerBudget) {
   const std::vector<int> budgets = {1, 2, 3, 4, 5, 6, 7, 8, 9, 10};
   FakeModel m(budgets, straight(data_point(112), 0.9), straight(data_point(112)));
   const int N = 50;
-  Labeller labeller(m, {});
+  Labeller labeller(m, m, {});
   const SampleLabels l = labeller.label(fake_inputs(m.config()));
   const double shift = m.config().shift;
   // The student: the preview, then for each K its intervals (t_i, t_{i+1}) for i >= 1, in order.
@@ -249,26 +255,24 @@ TEST(Labeller, RefusesAModelWithoutABudgetsIntervalAndTooFewSteps) {
   FakeModel m({1, 4}, straight(data_point(112)), straight(data_point(112)));
   const std::vector<double> t = schedule_sigmas(4, m.config().shift);
   m.missing_t = t[2], m.missing_r = t[3];
-  EXPECT_TRUE(throws_with([&] { Labeller(m, {}); }, {"budget 4", "not compiled", "--budgets"}));
+  EXPECT_TRUE(throws_with([&] { Labeller(m, m, {}); }, {"budget 4", "not compiled", "--budgets"}));
   m.missing_t = -1;
   LabelOptions o;
   o.reference_steps = 1;
-  EXPECT_TRUE(throws_with([&] { Labeller(m, o); }, {"--reference-steps", "at least 2", "1"}));
+  EXPECT_TRUE(throws_with([&] { Labeller(m, m, o); }, {"--reference-steps", "at least 2", "1"}));
 }
 
 // ---- on a real tiny export ----
 
 class LabelsOnTiny : public ::testing::Test {
  protected:
-  void SetUp() override {
+  void SetUp() override {  // once, for every test (in SetUp, so that a failure fails a test)
     if (dir_) return;
     dir_ = new testing::TempDir();
-    SynthOptions o;
-    o.preset = "tiny";
-    synthesize_export(*dir_ / "export", o);
-    ConvertOptions co;
-    co.keep_lora = true;
-    convert_export(*dir_ / "export", *dir_ / "keep.wamb", co);
+    synthesize_export(*dir_ / "export", SynthOptions{.preset = "tiny"});
+    ConvertOptions keep;
+    keep.keep_lora = true;
+    convert_export(*dir_ / "export", *dir_ / "keep.wamb", keep);
     convert_export(*dir_ / "export", *dir_ / "fused.wamb", {});
   }
   static testing::TempDir* dir_;
@@ -277,10 +281,10 @@ testing::TempDir* LabelsOnTiny::dir_ = nullptr;
 
 TEST_F(LabelsOnTiny, FeaturesAreTheSchedulerGraphsOwnBitForBit) {
   const Export ex = load_export(*dir_ / "export");
-  auto model = reference_label_model(ex);
+  LabelModel model = reference_label_model(ex);
   LabelOptions o;
   o.reference_steps = 4;
-  Labeller labeller(*model, o);
+  Labeller labeller(*model.student, *model.teacher, o);
   TensorMap generated;
   const CallInputs in = complete_inputs(ex.config, {}, 3, generated);
   Tensor mask = in.text_mask.clone();
@@ -309,11 +313,11 @@ TEST_F(LabelsOnTiny, FeaturesAreTheSchedulerGraphsOwnBitForBit) {
 
 TEST_F(LabelsOnTiny, EngineEqualsTheReferenceExecutor) {
   const Export ex = load_export(*dir_ / "export");
-  auto reference = reference_label_model(ex);
-  auto engine = engine_label_model(EngineModel::load(*dir_ / "keep.wamb", {}));
+  LabelModel reference = reference_label_model(ex);
+  LabelModel engine = engine_label_model(EngineModel::load(*dir_ / "keep.wamb", {}));
   LabelOptions o;
   o.reference_steps = 10;
-  Labeller on_reference(*reference, o), on_engine(*engine, o);
+  Labeller on_reference(*reference.student, *reference.teacher, o), on_engine(*engine.student, *engine.teacher, o);
   TensorMap generated;
   const CallInputs in = complete_inputs(ex.config, {}, 5, generated);
   const SampleLabels a = on_engine.label(in), b = on_reference.label(in);
