@@ -1,8 +1,8 @@
 // Internal to the GEMM kernels: the row blocks of A they work in. rows_per_block() sizes a block so that its
 // buffered A stays within about half of L2 beside the weights of a panel pair; RowBlocks splits M into such
-// blocks of whole tiles; scratch_buffer() is the per-thread
-// buffer that a block of A is rounded into (the bf16-weight kernels) or that accumulators are parked in between
-// k chunks (the AVX-512 fp32 kernel).
+// blocks of whole tiles; scratch_buffer() is the per-thread buffer that a block of A is rounded into (the
+// bf16-weight kernels) or that accumulators are parked in between k chunks (the AVX-512 fp32 and AVX512_BF16
+// kernels).
 //
 // In an unnamed namespace, as kernels/avx512/epilogue.h: each kernel translation unit keeps its own copy,
 // compiled with its own ISA flags, so the linker cannot hand an AVX2 kernel an AVX-512 build of these.

@@ -167,7 +167,7 @@ Labeller::Labeller(Denoiser& student, Teacher& teacher, const LabelOptions& opti
     }
   }
   grid_ = schedule_sigmas(options.reference_steps, c.shift);
-  features_ = build_fastwam(c, FastWamOptions{{}, c.has_interval}).features;
+  features_ = build_fastwam_features(c);
 }
 
 SampleLabels Labeller::label(const CallInputs& in) {

@@ -126,14 +126,6 @@ std::vector<ValueId> scheduler_features(Builder& b, const ModelConfig& c) {
           b.op(Op::MaskedMean, "features.instruction", {text, text_mask})};
 }
 
-void build_features(Graph& g, const ModelConfig& c) {
-  const LoraMap no_lora;
-  Builder b(g, no_lora);
-  const std::vector<ValueId> features = scheduler_features(b, c);
-  const auto groups = fastwam_feature_groups(c);
-  for (size_t i = 0; i < groups.size(); ++i) g.add_output("features." + groups[i].first, features[i]);
-}
-
 void build_scheduler(Graph& g, const ModelConfig& c) {
   const LoraMap no_lora;
   Builder b(g, no_lora);
@@ -184,6 +176,16 @@ void build_scheduler(Graph& g, const ModelConfig& c) {
 
 }  // namespace
 
+Graph build_fastwam_features(const ModelConfig& c) {
+  Graph g("features");
+  const LoraMap no_lora;
+  Builder b(g, no_lora);
+  const std::vector<ValueId> features = scheduler_features(b, c);
+  const auto groups = fastwam_feature_groups(c);
+  for (size_t i = 0; i < groups.size(); ++i) g.add_output("features." + groups[i].first, features[i]);
+  return g;
+}
+
 std::vector<std::pair<std::string, int64_t>> fastwam_feature_groups(const ModelConfig& c) {
   return {{"action_hidden", 2 * c.action.hidden_dim},
           {"action_velocity", 2 * c.action.action_dim},
@@ -199,7 +201,6 @@ ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& optio
   build_prologue(graphs.prologue, config, options.lora);
   build_step(graphs.step, config, options);
   if (config.has_scheduler) build_scheduler(graphs.scheduler, config);  // else it stays empty
-  build_features(graphs.features, config);
   graphs.instruction_inputs = {"text"};  // the T5 embeddings; the mask reaches only the attentions
   return graphs;
 }

@@ -18,6 +18,11 @@ struct FastWamOptions {
 
 ModelGraphs build_fastwam(const ModelConfig& config, const FastWamOptions& options);
 
+// The scheduler's input features alone: the scheduler graph's inputs in, `features.<group>` out (one per feature
+// group), built from the same ops as the scheduler graph's front. Any config has it, with or without a scheduler
+// (the offline labels record the features of models that have none yet); it reads no weights.
+Graph build_fastwam_features(const ModelConfig& config);
+
 // The scheduler's feature groups for fastwam, in token order (docs/fastwam.md), with their widths.
 std::vector<std::pair<std::string, int64_t>> fastwam_feature_groups(const ModelConfig& config);
 

@@ -14,10 +14,6 @@ struct ModelGraphs {
   Graph prologue{"prologue"};
   Graph step{"step"};
   Graph scheduler{"scheduler"};  // empty (no nodes) for a config without a scheduler
-  // The scheduler's input features alone: the scheduler graph's inputs in, `features.<group>` out (one per
-  // feature group), built from the same ops as the scheduler graph's front. Every fastwam config has it (the
-  // offline labels record the features of models that have no scheduler yet); it reads no weights.
-  Graph features{"features"};
   // The prologue inputs that stay the same through an episode (the instruction): what depends on them alone
   // is computed once per instruction (graph/passes/instruction_split.h).
   std::vector<std::string> instruction_inputs;

@@ -154,7 +154,7 @@ TEST_F(FastWamTiny, SchedulerInterface) {
 
 TEST_F(FastWamTiny, FeaturesGraphHasTheSchedulersInputsAndOneOutputPerGroup) {
   const ModelGraphs g = build_fastwam(c, {});
-  const Graph& f = g.features;
+  const Graph f = build_fastwam_features(c);
   EXPECT_EQ(input_names(f), input_names(g.scheduler));
   for (ValueId id : f.inputs()) expect_input(f, f.value(id).name, f.value(id).dtype, g.scheduler.value(g.scheduler.find(f.value(id).name)).shape);
   std::set<std::string> expected;
@@ -172,7 +172,7 @@ TEST_F(FastWamTiny, FeaturesGraphWithoutAScheduler) {
   teacher.has_interval = false;
   const ModelGraphs g = build_fastwam(teacher, {});
   EXPECT_TRUE(g.scheduler.nodes().empty());
-  EXPECT_EQ(output_names(g.features).size(), fastwam_feature_groups(teacher).size());
+  EXPECT_EQ(output_names(build_fastwam_features(teacher)).size(), fastwam_feature_groups(teacher).size());
 }
 
 TEST_F(FastWamTiny, LoraAddsExactlyTheSidePath) {
